@@ -1,0 +1,1 @@
+"""jaxlight: OpenGL's fixed-function lighting model as a differentiable JAX kernel."""
