@@ -1,0 +1,110 @@
+"""Numerics with finite values and finite gradients everywhere.
+
+The lighting equation has three singular points: ``pow(0, s)`` (a surface facing away from the
+half vector, shininess or spot exponent 0), normalising a zero vector (a light exactly at a
+vertex, a zero-length normal) and ``1 / 0`` (attenuation with every coefficient 0 at d = 0).
+Each function here gives OpenGL's value where OpenGL defines one and a documented finite
+value where it does not, and derivatives that are finite in forward mode (JVP, which
+optimistix uses to build Jacobians) and reverse mode alike.
+
+Vectors are *structure of arrays*: a tuple ``(x, y, z)`` of same-shaped arrays (or scalars).
+XLA:CPU vectorises elementwise code over flat component arrays far better than over
+``(N, 3)`` arrays (see PERF_NOTES.md), and the equation reads the same either way.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+Vec3 = tuple  # (x, y, z): three arrays of one shape, or three scalars
+
+
+def dot(a: Vec3, b: Vec3):
+    """a · b = a_x b_x + a_y b_y + a_z b_z."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def add(a: Vec3, b: Vec3) -> Vec3:
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+
+
+def sub(a: Vec3, b: Vec3) -> Vec3:
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+def neg(a: Vec3) -> Vec3:
+    return (-a[0], -a[1], -a[2])
+
+
+def scale(a: Vec3, s) -> Vec3:
+    return (a[0] * s, a[1] * s, a[2] * s)
+
+
+def length(v: Vec3):
+    """|v|, with |0| = 0 and gradient 0 there (instead of sqrt's infinite slope)."""
+    n2 = dot(v, v)
+    ok = n2 > 0
+    return jnp.where(ok, jnp.sqrt(jnp.where(ok, n2, 1)), 0)
+
+
+def normalize(v: Vec3) -> Vec3:
+    """v / |v|; the zero vector stays zero, with gradient 0 (not NaN).
+
+    Used for VP (vertex to light), the half vector and the eye vector. For vectors whose
+    squared length over- or underflows use :func:`normalize_robust`.
+    """
+    n2 = dot(v, v)
+    ok = n2 > 0
+    inv = jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, n2, 1)), 0)
+    return scale(v, inv)
+
+
+def normalize_robust(v: Vec3) -> Vec3:
+    """v / |v| that also works for denormal and huge v (GL_NORMALIZE on any normal).
+
+    Divides by the largest component first, so |v|² can neither underflow to 0 nor overflow
+    to inf; the zero vector stays zero.
+    """
+    m = jnp.maximum(jnp.maximum(jnp.abs(v[0]), jnp.abs(v[1])), jnp.abs(v[2]))
+    ok = m > 0
+    inv_m = jnp.where(ok, 1 / jnp.where(ok, m, 1), 0)
+    return normalize(scale(v, inv_m))
+
+
+@jax.custom_jvp
+def pow0(x, s):
+    """x ** s for x >= 0 and s >= 0, with 0 ** 0 = 1 (as Mesa's shortcut and IEEE pow do).
+
+    Derivatives, at the points where pow has none or an infinite one:
+      d/dx at x = 0: 1 if s == 1, else 0 (for 0 < s < 1 the one-sided slope is +inf; the
+        ``max(·, 0)`` that feeds this function has a kink there anyway);
+      d/ds at x = 0: 0 (x^s log x -> 0 as x -> 0+ for s > 0).
+    Elsewhere they are the exact s x^(s-1) and x^s log x, kept finite for denormal x.
+    """
+    return jnp.power(x, s)
+
+
+@pow0.defjvp
+def _pow0_jvp(primals, tangents):
+    x, s = primals
+    dx, ds = tangents
+    y = jnp.power(x, s)
+    pos = x > 0
+    x_safe = jnp.where(pos, x, 1)
+    big = jnp.finfo(jnp.result_type(y)).max
+    dydx = jnp.where(pos, jnp.minimum(s * (y / x_safe), big), jnp.where(s == 1, 1, 0))
+    dyds = jnp.where(pos, y * jnp.log(x_safe), 0)
+    return y, dydx * dx + dyds * ds
+
+
+def reciprocal_attenuation(denominator):
+    """1 / denominator for a denominator >= 0, finite at 0.
+
+    The attenuation denominator k_c + k_l d + k_q d² is 0 only when every coefficient that
+    matters is 0 (allowed by GL, where it gives inf). It is replaced by the smallest normal
+    float there, so the factor is huge but finite, the clamped colour saturates as in GL, and
+    no ``0 * inf`` NaN can arise.
+    """
+    tiny = jnp.finfo(jnp.result_type(denominator, jnp.float32)).tiny
+    return 1 / jnp.maximum(denominator, tiny)
