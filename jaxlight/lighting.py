@@ -96,7 +96,11 @@ def spot_factor(key: LightKey, light: Light, v: Vec3):
 
 
 def light_geometry(key: LightKey, light: Light, V: Vec3, VP_e: Vec3) -> LightGeometry:
-    """VP_i, att_i spot_i and ĥ_i = normalize(VP_i + VP_e) for one light."""
+    """VP_i, att_i spot_i and ĥ_i = normalize(VP_i + VP_e) for one light.
+
+    Each optional term runs under its own ``jax.named_scope`` ("attenuation", "spot",
+    "specular"), so the compiled program shows which terms a key kept (the tests read it).
+    """
     p = light.position
     if key.positional:
         to_light = safe.sub(tuple(p[..., c] / p[..., 3] for c in range(3)), V)
@@ -106,10 +110,15 @@ def light_geometry(key: LightKey, light: Light, V: Vec3, VP_e: Vec3) -> LightGeo
         VP = safe.normalize(tuple(p[..., c] for c in range(3)))
     att_spot = 1.0
     if key.attenuated:
-        att_spot = attenuation(light, safe.length(to_light))
+        with jax.named_scope("attenuation"):
+            att_spot = attenuation(light, safe.length(to_light))
     if key.spot:
-        att_spot = att_spot * spot_factor(key, light, neg(VP))
-    h = safe.normalize(safe.add(VP, VP_e)) if key.specular else None
+        with jax.named_scope("spot"):
+            att_spot = att_spot * spot_factor(key, light, neg(VP))
+    h = None
+    if key.specular:
+        with jax.named_scope("specular"):
+            h = safe.normalize(safe.add(VP, VP_e))
     return LightGeometry(VP, att_spot, h)
 
 
@@ -134,8 +143,9 @@ def face_terms(key: LightKey, light: Light, geo: LightGeometry, n: Vec3, shinine
     diffuse = jnp.maximum(n_dot_VP, 0)
     specular = None
     if key.specular:
-        f = n_dot_VP > 0
-        specular = jnp.where(f, safe.pow0(jnp.maximum(dot(n, geo.h), 0), shininess), 0.0)
+        with jax.named_scope("specular"):
+            f = n_dot_VP > 0
+            specular = jnp.where(f, safe.pow0(jnp.maximum(dot(n, geo.h), 0), shininess), 0.0)
     return diffuse, specular
 
 
@@ -172,25 +182,32 @@ def light_soa(
         return rgba, rgba, None, None
 
     zero = jnp.zeros_like(n[0])
-    VP_e = safe.normalize(neg(V)) if features.local_viewer else (0.0, 0.0, 1.0)
+    if features.local_viewer:
+        with jax.named_scope("eye_vector"):
+            VP_e = safe.normalize(neg(V))
+    else:
+        VP_e = (0.0, 0.0, 1.0)  # the viewer at infinity along +z
     front = face_material(state.front, features.color_material_front, color)
     back = face_material(state.back, features.color_material_back, color)
     ambient = (zero,) * 3
-    diffuse = {"front": (zero,) * 3, "back": (zero,) * 3}
-    specular = {"front": (zero,) * 3, "back": (zero,) * 3}
-    faces = [("front", n, front)] + ([("back", neg(n), back)] if features.two_side else [])
+    diffuse = {"front": (zero,) * 3, "back_color": (zero,) * 3}
+    specular = {"front": (zero,) * 3, "back_color": (zero,) * 3}
+    # The back colour: the same equation with the back material and the normal negated.
+    faces = [("front", n, front)] + ([("back_color", neg(n), back)] if features.two_side else [])
 
     for key in features.lights:
         light = state.lights[key.index]
-        geo = light_geometry(key, light, V, VP_e)
-        if key.ambient:
-            ambient = _accumulate(ambient, geo.att_spot, light.ambient)
-        for name, n_face, m in faces:
-            d, s = face_terms(key, light, geo, n_face, m.shininess)
-            if key.diffuse:
-                diffuse[name] = _accumulate(diffuse[name], geo.att_spot * d, light.diffuse)
-            if key.specular:
-                specular[name] = _accumulate(specular[name], geo.att_spot * s, light.specular)
+        with jax.named_scope(f"light{key.index}"):
+            geo = light_geometry(key, light, V, VP_e)
+            if key.ambient:
+                ambient = _accumulate(ambient, geo.att_spot, light.ambient)
+            for name, n_face, m in faces:
+                with jax.named_scope(name):
+                    d, s = face_terms(key, light, geo, n_face, m.shininess)
+                    if key.diffuse:
+                        diffuse[name] = _accumulate(diffuse[name], geo.att_spot * d, light.diffuse)
+                    if key.specular:
+                        specular[name] = _accumulate(specular[name], geo.att_spot * s, light.specular)
         # XLA:CPU fuses every light into one huge expression and slows down by 16-60x
         # (PERF_NOTES.md); a barrier per light keeps each light its own loop.
         ambient, diffuse, specular = jax.lax.optimization_barrier((ambient, diffuse, specular))
@@ -199,7 +216,10 @@ def light_soa(
     sep, clamp = features.separate_specular, features.clamp
     front_c, front_s = _combine(front, a_cs, Sums(ambient, diffuse["front"], specular["front"]), sep, clamp)
     if features.two_side:
-        back_c, back_s = _combine(back, a_cs, Sums(ambient, diffuse["back"], specular["back"]), sep, clamp)
+        with jax.named_scope("back_color"):
+            back_c, back_s = _combine(
+                back, a_cs, Sums(ambient, diffuse["back_color"], specular["back_color"]), sep, clamp
+            )
     else:
         back_c, back_s = front_c, front_s
     return front_c, back_c, front_s, back_s

@@ -60,16 +60,35 @@ def normalize(v: Vec3) -> Vec3:
     return scale(v, inv)
 
 
+@jax.custom_jvp
 def normalize_robust(v: Vec3) -> Vec3:
-    """v / |v| that also works for denormal and huge v (GL_NORMALIZE on any normal).
+    """v / |v| that also works for tiny and huge v (GL_NORMALIZE on any normal).
 
     Divides by the largest component first, so |v|² can neither underflow to 0 nor overflow
-    to inf; the zero vector stays zero.
+    to inf; the zero vector stays zero. The derivative (I - n̂ n̂ᵀ) / |v| is computed the same
+    scaled way, so it is finite wherever 1/|v| is. (XLA:CPU flushes denormals to zero: a
+    denormal normal is a zero normal there.)
     """
+    n, _ = _normalize_robust(v)
+    return n
+
+
+def _normalize_robust(v: Vec3):
     m = jnp.maximum(jnp.maximum(jnp.abs(v[0]), jnp.abs(v[1])), jnp.abs(v[2]))
     ok = m > 0
     inv_m = jnp.where(ok, 1 / jnp.where(ok, m, 1), 0)
-    return normalize(scale(v, inv_m))
+    u = scale(v, inv_m)
+    u2 = dot(u, u)
+    inv_u = jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, u2, 1)), 0)
+    return scale(u, inv_u), inv_m * inv_u  # n̂, 1/|v|
+
+
+@normalize_robust.defjvp
+def _normalize_robust_jvp(primals, tangents):
+    (v,), (dv,) = primals, tangents
+    n, inv_len = _normalize_robust(v)
+    along = dot(n, dv)
+    return n, tuple((dv[c] - n[c] * along) * inv_len for c in range(3))
 
 
 @jax.custom_jvp
@@ -98,13 +117,24 @@ def _pow0_jvp(primals, tangents):
     return y, dydx * dx + dyds * ds
 
 
+@jax.custom_jvp
 def reciprocal_attenuation(denominator):
     """1 / denominator for a denominator >= 0, finite at 0.
 
     The attenuation denominator k_c + k_l d + k_q d² is 0 only when every coefficient that
     matters is 0 (allowed by GL, where it gives inf). It is replaced by the smallest normal
     float there, so the factor is huge but finite, the clamped colour saturates as in GL, and
-    no ``0 * inf`` NaN can arise.
+    no ``0 * inf`` NaN can arise. The derivative -1/den² is capped at the largest float.
     """
     tiny = jnp.finfo(jnp.result_type(denominator, jnp.float32)).tiny
     return 1 / jnp.maximum(denominator, tiny)
+
+
+@reciprocal_attenuation.defjvp
+def _reciprocal_attenuation_jvp(primals, tangents):
+    (den,), (dden,) = primals, tangents
+    r = reciprocal_attenuation(den)
+    big = jnp.finfo(jnp.result_type(r)).max
+    tiny = jnp.finfo(jnp.result_type(r)).tiny
+    slope = jnp.where(den > tiny, -jnp.minimum(r * r, big), 0.0)
+    return r, slope * dden

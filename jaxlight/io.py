@@ -1,0 +1,427 @@
+"""Images: framebuffers to and from files, and the sRGB transfer curves.
+
+Arrays are ``(H, W, 4)`` RGBA, row 0 the image's top (the order of every image file; an
+OpenGL framebuffer read with ``glReadPixels`` has row 0 at the bottom, so a renderer that
+produces GL order flips before writing).
+
+=========  ====================================  ===============================================
+extension  write_image                           read_image
+=========  ====================================  ===============================================
+``.npy``   float32 as given                      float arrays (H,W), (H,W,1|2|3|4)
+``.exr``   float32 RGBA, linear (OpenEXR, ZIP)   R,G,B[,A] or Y[,A]; half/float/uint; A missing -> 1
+``.png``   8-bit RGBA, ``round(clamp(x)*255)``;  grey, grey+alpha, RGB, RGBA, palette; 8 and 16 bit
+           ``bit_depth=16`` for 16-bit RGBA
+``.jpg``   (not written)                         grey, RGB, CMYK (Pillow)
+=========  ====================================  ===============================================
+
+``srgb=True`` encodes linear values with the sRGB curve before writing and decodes after
+reading; it applies to R, G, B and never to alpha. Without it no transfer curve is applied
+(the PNG holds the framebuffer as ``glReadPixels`` into an 8-bit buffer would give it).
+
+Writes are atomic: the file is written to a temporary file in the same directory and moved
+into place with ``os.replace``, so a reader sees the old file or the complete new one, and a
+failed write leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import tempfile
+import zlib
+
+import numpy as np
+
+__all__ = [
+    "write_image",
+    "read_image",
+    "srgb_encode",
+    "srgb_decode",
+    "quantize",
+    "WRITE_EXTENSIONS",
+    "READ_EXTENSIONS",
+]
+
+WRITE_EXTENSIONS = (".npy", ".exr", ".png")
+READ_EXTENSIONS = (".npy", ".exr", ".png", ".jpg", ".jpeg")
+
+
+# --------------------------------------------------------------------------------------
+# sRGB (IEC 61966-2-1)
+
+
+def _xp(x):
+    """numpy, or jax.numpy for a jax array (without importing jax when it is not in use)."""
+    if type(x).__module__.startswith(("jax", "jaxlib")):
+        import jax.numpy as jnp
+
+        return jnp
+    return np
+
+
+def _as_float(x, xp):
+    """(array to compute in, dtype to return): numpy computes in float64 and casts back."""
+    x = xp.asarray(x)
+    if xp is not np:
+        return x, x.dtype
+    dtype = x.dtype if x.dtype.kind == "f" else np.dtype(np.float64)
+    return x.astype(np.float64), dtype
+
+
+def srgb_encode(x):
+    """Linear -> sRGB: ``12.92 x`` for ``x <= 0.0031308``, else ``1.055 x^(1/2.4) - 0.055``.
+
+    Elementwise, for numpy arrays (float dtype kept; integers become float64), scalars and jax
+    arrays (jax.numpy is used for those, with gradients finite everywhere). Values above 1 follow
+    the power branch, negative ones the linear branch; nothing is clamped.
+    """
+    xp = _xp(x)
+    x, dtype = _as_float(x, xp)
+    power = 1.055 * xp.power(xp.maximum(x, 0.0031308), 1.0 / 2.4) - 0.055
+    out = xp.where(x <= 0.0031308, 12.92 * x, power)
+    return out.astype(dtype)[()] if xp is np else out
+
+
+def srgb_decode(x):
+    """sRGB -> linear: ``x / 12.92`` for ``x <= 0.04045``, else ``((x + 0.055) / 1.055)^2.4``.
+
+    The inverse of :func:`srgb_encode` (same dtype rules)."""
+    xp = _xp(x)
+    x, dtype = _as_float(x, xp)
+    power = xp.power((xp.maximum(x, 0.04045) + 0.055) / 1.055, 2.4)
+    out = xp.where(x <= 0.04045, x / 12.92, power)
+    return out.astype(dtype)[()] if xp is np else out
+
+
+def _encode_rgb(img):
+    out = img.copy()
+    out[..., :3] = srgb_encode(img[..., :3])
+    return out
+
+
+def _decode_rgb(img):
+    out = img.copy()
+    out[..., :3] = srgb_decode(img[..., :3])
+    return out
+
+
+def quantize(image, bits: int = 8) -> np.ndarray:
+    """Float -> unsigned normalised integers as a GL implementation stores them.
+
+    ``round_half_even(clamp(x, 0, 1) * (2^bits - 1))`` computed in float32, which is Mesa's
+    ``_mesa_float_to_unorm``; uint8 for 8 bits, uint16 for 16. NaN is rejected.
+    """
+    if bits not in (8, 16):
+        raise ValueError(f"bits: got {bits!r}; allowed: 8 or 16")
+    x = np.asarray(image, dtype=np.float32)
+    if np.isnan(x).any():
+        raise ValueError("cannot quantise an image that contains NaN")
+    top = np.float32(2**bits - 1)
+    q = np.rint(np.clip(x, np.float32(0), np.float32(1)) * top)
+    return q.astype(np.uint8 if bits == 8 else np.uint16)
+
+
+# --------------------------------------------------------------------------------------
+# writing
+
+
+def _umask() -> int:
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except OSError:
+        pass
+    old = os.umask(0o022)
+    os.umask(old)
+    return old
+
+
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+
+def _png16_bytes(q: np.ndarray) -> bytes:
+    """A 16-bit RGBA PNG (filter None on every row) from a (H, W, 4) uint16 array."""
+    h, w, c = q.shape
+    rows = np.ascontiguousarray(q.astype(">u2")).view(np.uint8).reshape(h, w * c * 2)
+    raw = np.concatenate([np.zeros((h, 1), np.uint8), rows], axis=1).tobytes()
+    header = struct.pack(">IIBBBBB", w, h, 16, 6, 0, 0, 0)
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + _png_chunk(b"IHDR", header)
+        + _png_chunk(b"IDAT", zlib.compress(raw, 6))
+        + _png_chunk(b"IEND", b"")
+    )
+
+
+def write_image(path, image, srgb: bool = False, *, bit_depth: int = 8) -> None:
+    """Write an ``(H, W, 4)`` float image, row 0 at the top, chosen by the extension.
+
+    * ``.npy``: float32; ``.exr``: float32 RGBA through OpenEXR (ZIP compression), linear.
+    * ``.png``: RGBA quantised by :func:`quantize` (``round(clamp(x, 0, 1) * 255)``), or to
+      16 bits with ``bit_depth=16``.
+    * ``srgb=True``: encode R, G, B with :func:`srgb_encode` first (alpha untouched). Meant for
+      PNG; EXR and npy are conventionally linear, but the choice is the caller's.
+
+    Raises ``ValueError`` (before anything touches the disk) for an unknown extension, a wrong
+    shape or an image with NaN; an OSError for an unwritable place. The file appears atomically:
+    a failure at any point removes the temporary file and leaves no partial output (an existing
+    file at ``path`` stays as it was).
+    """
+    path = os.fspath(path)
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in WRITE_EXTENSIONS:
+        raise ValueError(
+            f"image file {path!r}: unsupported extension {ext or '(none)'!r}; "
+            f"allowed: {', '.join(WRITE_EXTENSIONS)}"
+        )
+    if bit_depth not in (8, 16) or (bit_depth == 16 and ext != ".png"):
+        raise ValueError(f"bit_depth: got {bit_depth!r}; allowed: 8, or 16 for .png")
+    img = np.asarray(image)
+    if img.dtype.kind not in "biuf":
+        raise ValueError(f"image for {path!r}: dtype {img.dtype} is not real-valued")
+    img = img.astype(np.float32)
+    if img.ndim != 3 or img.shape[2] != 4 or img.shape[0] == 0 or img.shape[1] == 0:
+        raise ValueError(f"image for {path!r}: shape {img.shape}; allowed: (H, W, 4) with H, W > 0")
+    nan = np.isnan(img)
+    if nan.any():
+        where = tuple(int(i) for i in np.argwhere(nan)[0])
+        raise ValueError(
+            f"image for {path!r}: {int(nan.sum())} NaN value(s), the first at [row, col, channel] "
+            f"= {list(where)}; nothing written"
+        )
+    if srgb:
+        img = _encode_rgb(img)
+
+    if ext == ".png":
+        q = quantize(img, bit_depth)
+
+        def dump(f):
+            if bit_depth == 16:
+                f.write(_png16_bytes(q))
+            else:
+                from PIL import Image
+
+                Image.fromarray(q).save(f, format="PNG")
+
+    elif ext == ".exr":
+
+        def dump(f):
+            import OpenEXR
+
+            header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+            OpenEXR.File(header, {"RGBA": np.ascontiguousarray(img)}).write(f)
+
+    else:
+
+        def dump(f):
+            np.save(f, img, allow_pickle=False)
+
+    directory = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=directory)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            dump(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual mode
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+# --------------------------------------------------------------------------------------
+# reading
+
+
+def _to_rgba(a: np.ndarray, path: str) -> np.ndarray:
+    """(H,W), (H,W,1) grey, (H,W,2) grey+alpha, (H,W,3) RGB, (H,W,4) -> (H,W,4) float32."""
+    a = np.asarray(a, dtype=np.float32)
+    if a.ndim == 2:
+        a = a[..., None]
+    if a.ndim != 3 or a.shape[2] not in (1, 2, 3, 4):
+        raise ValueError(f"image file {path!r}: array shape {a.shape} is not (H, W[, 1|2|3|4])")
+    h, w, c = a.shape
+    if c == 4:
+        return np.ascontiguousarray(a)
+    out = np.ones((h, w, 4), np.float32)
+    if c in (1, 2):
+        out[..., :3] = a[..., :1]
+        if c == 2:
+            out[..., 3] = a[..., 1]
+    else:
+        out[..., :3] = a
+    return out
+
+
+def _paeth(a, b, c):
+    p = a + b - c
+    pa, pb, pc = np.abs(p - a), np.abs(p - b), np.abs(p - c)
+    return np.where((pa <= pb) & (pa <= pc), a, np.where(pb <= pc, b, c))
+
+
+def _unfilter(data: np.ndarray, h: int, stride: int, bpp: int) -> np.ndarray:
+    """Undo PNG row filters: (h, 1 + stride) filtered bytes -> (h, stride) uint8.
+
+    Rows depend on the row above and the pixel to the left, so pixels are reconstructed one
+    anti-diagonal (x + y = const) at a time, vectorised along it: about h + w numpy steps.
+    """
+    data = data.reshape(h, 1 + stride)
+    ftype = data[:, 0].astype(np.int32)
+    if ftype.max() > 4:
+        raise ValueError(f"invalid PNG filter type {int(ftype.max())}")
+    raw = data[:, 1:].astype(np.int32)
+    if not ftype.any():
+        return raw.astype(np.uint8)
+    w = stride // bpp
+    raw = raw.reshape(h, w, bpp)
+    out = np.zeros((h + 1, w + 1, bpp), np.int32)  # zero row above and column to the left
+    for d in range(h + w - 1):
+        y = np.arange(max(0, d - w + 1), min(h - 1, d) + 1)
+        x = d - y
+        a, b, c = out[y + 1, x], out[y, x + 1], out[y, x]
+        f = ftype[y][:, None]
+        pred = np.select(
+            [f == 1, f == 2, f == 3, f == 4],
+            [a, b, (a + b) >> 1, _paeth(a, b, c)],
+            default=0,
+        )
+        out[y + 1, x + 1] = (raw[y, x] + pred) & 0xFF
+    return out[1:, 1:].reshape(h, stride).astype(np.uint8)
+
+
+def _read_png16(path: str, blob: bytes) -> np.ndarray:
+    """16-bit PNGs (Pillow reduces 16-bit RGB(A) and grey+alpha to 8 bits) -> (H,W,c) in [0,1]."""
+    pos, idat, ihdr, trns = 8, [], None, None
+    while pos + 8 <= len(blob):
+        (length,) = struct.unpack(">I", blob[pos : pos + 4])
+        kind = blob[pos + 4 : pos + 8]
+        body = blob[pos + 8 : pos + 8 + length]
+        pos += 12 + length
+        if kind == b"IHDR":
+            ihdr = struct.unpack(">IIBBBBB", body)
+        elif kind == b"IDAT":
+            idat.append(body)
+        elif kind == b"tRNS":
+            trns = body
+        elif kind == b"IEND":
+            break
+    if ihdr is None or not idat:
+        raise ValueError("truncated PNG")
+    w, h, depth, ctype, _, _, interlace = ihdr
+    channels = {0: 1, 2: 3, 4: 2, 6: 4}.get(ctype)
+    if depth != 16 or channels is None:
+        raise ValueError(f"unexpected 16-bit PNG colour type {ctype}")
+    if interlace:
+        raise ValueError("interlaced (Adam7) 16-bit PNGs are not supported")
+    bpp = 2 * channels
+    data = np.frombuffer(zlib.decompress(b"".join(idat)), np.uint8)
+    if data.size < h * (1 + w * bpp):
+        raise ValueError("truncated PNG image data")
+    rows = _unfilter(data[: h * (1 + w * bpp)], h, w * bpp, bpp)
+    px = rows.view(">u2").reshape(h, w, channels).astype(np.float32)
+    if trns is not None and ctype in (0, 2) and len(trns) == 2 * channels:
+        key = np.frombuffer(trns, ">u2").astype(np.float32)
+        alpha = np.where(np.all(px == key, axis=-1), 0.0, 65535.0).astype(np.float32)
+        px = np.concatenate([px, alpha[..., None]], axis=-1)
+    return px / np.float32(65535)
+
+
+def _read_pillow(path: str) -> np.ndarray:
+    from PIL import Image
+
+    with Image.open(path) as im:
+        im.load()
+        mode = im.mode
+        if mode in ("P", "PA") or ("transparency" in im.info and mode in ("L", "RGB", "I;16", "I")):
+            im = im.convert("RGBA")  # palette and tRNS colour keys become alpha
+            mode = "RGBA"
+        elif mode == "1":
+            im = im.convert("L")
+            mode = "L"
+        elif mode in ("CMYK", "YCbCr", "LAB", "HSV"):
+            im = im.convert("RGB")
+            mode = "RGB"
+        a = np.asarray(im)
+    if mode in ("L", "LA", "RGB", "RGBA"):
+        return a.astype(np.float32) / np.float32(255)
+    if mode.startswith("I;16"):
+        return a.astype(np.float32) / np.float32(65535)
+    if mode == "I":  # 32-bit integer grey: older Pillow's 16-bit PNG mode
+        return a.astype(np.float32) / np.float32(65535 if a.max(initial=0) <= 65535 else 2**31 - 1)
+    if mode == "F":
+        return a.astype(np.float32)
+    raise ValueError(f"Pillow mode {mode!r} is not supported")
+
+
+def _read_exr(path: str) -> np.ndarray:
+    import OpenEXR
+
+    f = OpenEXR.File(path, separate_channels=True)
+    channels = f.channels(0)
+    names = sorted(channels)
+
+    def plane(name):
+        ch = channels[name]
+        if (ch.xSampling, ch.ySampling) != (1, 1):
+            raise ValueError(f"channel {name!r} is subsampled ({ch.xSampling}x{ch.ySampling})")
+        return np.asarray(ch.pixels, dtype=np.float32)
+
+    if {"R", "G", "B"} <= set(names):
+        planes = [plane("R"), plane("G"), plane("B")]
+    elif "Y" in names:
+        planes = [plane("Y")] * 3
+    elif len(names) == 1 or (len(names) == 2 and "A" in names):
+        only = next(n for n in names if n != "A")
+        planes = [plane(only)] * 3
+    else:
+        raise ValueError(f"no R, G, B or Y channels; the file has {names}")
+    alpha = plane("A") if "A" in names else np.ones_like(planes[0])
+    return np.stack(planes + [alpha], axis=-1)
+
+
+def read_image(path, srgb: bool = False) -> np.ndarray:
+    """Read an image as ``(H, W, 4)`` float32, row 0 at the top.
+
+    PNG and JPEG values are scaled to [0, 1] (8-bit by 255, 16-bit by 65535); grey is copied
+    to R, G and B, and a missing alpha is 1. EXR channels R, G, B[, A] (or Y[, A]) of any pixel
+    type; npy float arrays of shape (H, W) or (H, W, 1|2|3|4). ``srgb=True`` applies
+    :func:`srgb_decode` to R, G, B (not to alpha), turning sRGB-encoded files into linear
+    values. Raises ``FileNotFoundError`` for a missing file and ``ValueError`` naming the file
+    for an unsupported extension or content.
+    """
+    path = os.fspath(path)
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in READ_EXTENSIONS:
+        raise ValueError(
+            f"image file {path!r}: unsupported extension {ext or '(none)'!r}; "
+            f"allowed: {', '.join(READ_EXTENSIONS)}"
+        )
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"image file {path!r} does not exist or is not a file")
+    try:
+        if ext == ".npy":
+            a = np.load(path, allow_pickle=False)
+            if a.dtype.kind not in "f":
+                raise ValueError(f"npy dtype {a.dtype}; allowed: a float array")
+        elif ext == ".exr":
+            a = _read_exr(path)
+        else:
+            with open(path, "rb") as f:
+                blob = f.read()
+            if ext == ".png" and blob[:8] == b"\x89PNG\r\n\x1a\n" and len(blob) > 33 and blob[24] == 16:
+                a = _read_png16(path, blob)  # IHDR's bit depth is byte 24 of the file
+            else:
+                a = _read_pillow(path)
+    except FileNotFoundError:
+        raise
+    except Exception as e:  # OpenEXR raises RuntimeError, Pillow UnidentifiedImageError, ...
+        raise ValueError(f"image file {path!r}: cannot be read: {e}") from e
+    img = _to_rgba(a, path)
+    return _decode_rgb(img) if srgb else img

@@ -1,0 +1,76 @@
+"""The safe functions at their singular points: OpenGL's value where it defines one, a
+documented finite value where it does not, finite JVPs and VJPs everywhere."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxlight import safe
+
+
+@pytest.mark.parametrize("s", [0.0, 1e-6, 0.5, 1.0, 2.0, 128.0])
+@pytest.mark.parametrize("x", [0.0, 1e-37, 1e-30, 1e-7, 0.5, 1.0])
+def test_pow0_value_and_gradients_finite(x, s):
+    x32, s32 = jnp.float32(x), jnp.float32(s)
+    y = safe.pow0(x32, s32)
+    expected = 1.0 if s == 0 else (0.0 if x == 0 else np.float32(x) ** np.float32(s))
+    np.testing.assert_allclose(y, expected, rtol=1e-5, atol=1e-30)
+    gx, gs = jax.grad(safe.pow0, argnums=(0, 1))(x32, s32)
+    assert np.isfinite(gx) and np.isfinite(gs)
+    _, tangent = jax.jvp(safe.pow0, (x32, s32), (jnp.float32(1), jnp.float32(1)))
+    assert np.isfinite(tangent)
+
+
+def test_pow0_documented_derivatives_at_zero():
+    assert safe.pow0(0.0, 0.0) == 1.0  # 0^0 = 1
+    assert jax.grad(safe.pow0)(0.0, 1.0) == 1.0  # d/dx x at 0
+    assert jax.grad(safe.pow0)(0.0, 2.0) == 0.0
+    assert jax.grad(safe.pow0)(0.0, 0.5) == 0.0  # the one-sided slope is +inf: 0 by choice
+    assert jax.grad(safe.pow0, argnums=1)(0.0, 3.0) == 0.0
+
+
+def test_pow0_gradients_match_analytic_in_float64():
+    with jax.enable_x64(True):
+        x, s = 0.3, 7.5
+        gx, gs = jax.grad(safe.pow0, argnums=(0, 1))(x, s)
+        np.testing.assert_allclose(gx, s * x ** (s - 1), rtol=1e-12)
+        np.testing.assert_allclose(gs, x**s * np.log(x), rtol=1e-12)
+
+
+def test_normalize_zero_vector_is_zero_with_zero_gradient():
+    f = lambda v: sum(safe.normalize((v[0], v[1], v[2])))
+    assert f(jnp.zeros(3)) == 0
+    g = jax.grad(f)(jnp.zeros(3))
+    assert np.all(np.isfinite(g)) and np.all(g == 0)
+    _, t = jax.jvp(f, (jnp.zeros(3),), (jnp.ones(3),))
+    assert np.isfinite(t)
+
+
+@pytest.mark.parametrize("magnitude", [1e-37, 1e-30, 1.0, 1e20, 1e37])
+def test_normalize_robust_handles_denormal_and_huge(magnitude):
+    v = jnp.asarray([3.0, 0.0, 4.0], jnp.float32) * jnp.float32(magnitude)
+    n = jnp.stack(safe.normalize_robust((v[0], v[1], v[2])))
+    np.testing.assert_allclose(n, [0.6, 0.0, 0.8], rtol=1e-5)
+    g = jax.jacfwd(lambda v: jnp.stack(safe.normalize_robust((v[0], v[1], v[2]))))(v)
+    assert np.all(np.isfinite(g))
+
+
+def test_length_at_zero():
+    assert safe.length((0.0, 0.0, 0.0)) == 0
+    g = jax.grad(lambda v: safe.length((v[0], v[1], v[2])))(jnp.zeros(3))
+    assert np.all(g == 0)
+
+
+def test_reciprocal_attenuation_finite_at_zero():
+    r = safe.reciprocal_attenuation(jnp.float32(0))
+    assert np.isfinite(r) and r > 1e37
+    assert np.isfinite(jax.grad(safe.reciprocal_attenuation)(jnp.float32(0)))
+    np.testing.assert_allclose(safe.reciprocal_attenuation(jnp.float32(4)), 0.25)
+
+
+def test_denormals_are_flushed_to_zero_on_this_backend():
+    """XLA:CPU runs with flush-to-zero: a denormal normal behaves as a zero normal."""
+    v = jnp.asarray([1e-40, 0.0, 0.0], jnp.float32)
+    n = jax.jit(lambda v: jnp.stack(safe.normalize_robust((v[0], v[1], v[2]))))(v)
+    assert np.all(np.isfinite(n))
