@@ -332,9 +332,15 @@ def _build(kind: str, params: dict, path: str) -> Mesh:
     for name, (check, default) in schema.items():
         checked[name] = check(path, name, params[name]) if name in params else default
     if kind == "torus" and checked["minor_radius"] >= checked["major_radius"]:
+        major, minor = checked["major_radius"], checked["minor_radius"]
+        if "minor_radius" in params:
+            raise ValueError(
+                f"{path}.minor_radius: got {params['minor_radius']!r}; "
+                f"allowed: a number > 0 and < major_radius ({major!r})"
+            )
         raise ValueError(
-            f"{path}.minor_radius: got {params.get('minor_radius', checked['minor_radius'])!r}; "
-            f"allowed: a number > 0 and < major_radius ({checked['major_radius']!r})"
+            f"{path}.major_radius: got {params['major_radius']!r}; "
+            f"allowed: a number > minor_radius (default {minor!r})"
         )
     n = count(checked)
     if n > _MAX_VERTICES:

@@ -124,7 +124,10 @@ def reciprocal_attenuation(denominator):
     The attenuation denominator k_c + k_l d + k_q d² is 0 only when every coefficient that
     matters is 0 (allowed by GL, where it gives inf). It is replaced by the smallest normal
     float there, so the factor is huge but finite, the clamped colour saturates as in GL, and
-    no ``0 * inf`` NaN can arise. The derivative -1/den² is capped at the largest float.
+    no ``0 * inf`` NaN can arise. The derivative -1/den² is exact for den above
+    float_max^(-1/4) (2.3e-10 in float32, 8.6e-78 in float64) and capped at sqrt(float_max)
+    below that, so that the products and sums it enters downstream stay finite (a clamp's
+    zero slope times inf would be NaN).
     """
     tiny = jnp.finfo(jnp.result_type(denominator, jnp.float32)).tiny
     return 1 / jnp.maximum(denominator, tiny)
@@ -134,7 +137,7 @@ def reciprocal_attenuation(denominator):
 def _reciprocal_attenuation_jvp(primals, tangents):
     (den,), (dden,) = primals, tangents
     r = reciprocal_attenuation(den)
-    big = jnp.finfo(jnp.result_type(r)).max
-    tiny = jnp.finfo(jnp.result_type(r)).tiny
-    slope = jnp.where(den > tiny, -jnp.minimum(r * r, big), 0.0)
+    finfo = jnp.finfo(jnp.result_type(r))
+    r_capped = jnp.minimum(r, jnp.sqrt(jnp.sqrt(finfo.max)))
+    slope = jnp.where(den > finfo.tiny, -(r_capped * r_capped), 0.0)
     return r, slope * dden

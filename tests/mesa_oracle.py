@@ -34,6 +34,10 @@ API
         alpha (it adds nothing: the fixed-function fragment program sums RGB only), so the
         returned alpha is 0 = the GL spec's secondary alpha. Mesa's own internal secondary
         alpha (1, see MESA_NOTES.md) never reaches any output and cannot be observed here.
+        With ``lighting`` false GL applies no colour sum, and these arrays are 0.
+        Cross-check: (colour sum read without the texture) - (feedback primary) equals
+        this to 3e-8, the float32 rounding of the sum, so the flat-shaded pixel does carry
+        corner 0's colours and the feedback primary is the primary the rasterizer uses.
 
     Every value is a float32 that Mesa computed, widened to float64 without change.
 
@@ -57,7 +61,7 @@ does not affect per-vertex lighting): ``lighting``, ``lights`` (every field, at 
 ``glLightfv(SPOT_DIRECTION)`` so GL transforms them), ``material`` (top-level keys with
 ``GL_FRONT_AND_BACK``, then ``front`` / ``back`` overrides with ``GL_FRONT`` / ``GL_BACK``),
 ``light_model``, ``color_material`` (``glColorMaterial`` then ``glEnable``; colours are sent
-with ``glColor4f`` per vertex), ``current_color``, ``mesh.positions`` (N x 3 or N x 4),
+per vertex with ``glColor4d``, which Mesa stores as float32 exactly as ``glColor4f`` would), ``current_color``, ``mesh.positions`` (N x 3 or N x 4),
 ``mesh.normals`` (default (0,0,1)), ``mesh.colors``, ``modelview`` (transposed to
 column-major) or ``camera`` (its view matrix built the way GLU's ``gluLookAt`` builds it, in
 float32, then ``glMultMatrixf`` + ``glTranslated``), ``normalize``, ``rescale_normal`` and
@@ -76,7 +80,40 @@ the clip volume with w = 1 (feedback drops clipped triangles), the triangle is l
 window space, and its winding is known. The projection does not affect lighting (which is
 in eye space); the scene's modelview stays the modelview for drawing. The harness checks
 the window position feedback returns for corner 0 and fails loudly if it does not match.
-Cull face, depth test and all other per-fragment state stay disabled.
+Cull face, depth test and all other per-fragment state stay disabled; ``front_face`` stays
+CCW (a scene's ``front_face`` only changes *which* polygons face back, not the colour a
+back-facing polygon gets), and ``shade_model`` / ``provoking_vertex`` / the scene's own
+projection and viewport are not used (they do not change per-vertex colours).
+
+Accuracy and cost (measured on the 2-core build machine, Mesa 22.3.6, llvmpipe LLVM 15)
+----------------------------------------------------------------------------------------
+Against a float64 evaluation of SPEC.md: within 6.4e-7 over 30 random scenes (1-3 lights,
+positional/directional/spot, attenuation, local viewer, two-sided, separate specular,
+shininess up to 60), both drivers; the hand-computed values of test_mesa_oracle.py within
+2e-6. The secondary colour read through the texture path equals (FBO colour sum without
+the texture) - (feedback primary) to 3e-8, i.e. to the float32 rounding of that sum.
+One subprocess costs ~0.3 s to start; each scene ~0.05-0.2 s with llvmpipe (LLVM compiles
+the vertex program per fresh context; a SEPARATE_SPECULAR_COLOR scene compiles twice) and
+~0.03 s with softpipe. 30 small scenes: ~4.6 s llvmpipe, ~1.5 s softpipe; a 2000-vertex
+two-sided separate-specular scene ~0.9 s.
+
+Mesa behaviour seen through this oracle that SPEC.md does not describe
+--------------------------------------------------------------------
+* ``color_material`` with ``face: BACK`` (only) and two-sided lighting: the back colour
+  is wrong for AMBIENT, DIFFUSE, AMBIENT_AND_DIFFUSE and SPECULAR: only the red channel
+  follows the vertex colour; green/blue are garbage that differs by driver (llvmpipe
+  e.g. colour (.1,.2,.3,.4) tracked as DIFFUSE gives back (.1,.1,.4,.4) unclamped;
+  softpipe gives (.1,0,0) or mixes in front-material values). EMISSION/BACK, and FRONT or
+  FRONT_AND_BACK for every mode, are correct. A Mesa 22.3 bug: conformance tests must skip
+  BACK-only colour material (its *front* colour is still correct).
+* Homogeneous vertices (w != 1): Mesa lights with the eye-space xyz *as is*, without
+  dividing by w (VP = P_light - V.xyz, and the local-viewer vector -V.xyz). A vertex
+  (x,y,z,w) is lit like (x,y,z,1), not like (x/w,y/w,z/w,1).
+* The MESA_NOTES.md table rows checked here hold: a vertex exactly on a 90-degree cone is
+  outside; shininess 0 with an attenuated light gives (n.L)^(n.L) (0.6 -> 0.7359);
+  a light exactly at the vertex gives 1 (llvmpipe) / 0 (softpipe) after clamping.
+* ``glClampColor(GL_CLAMP_VERTEX_COLOR, GL_FALSE)`` works in both feedback and the FBO
+  path (lit colours above 1 and below 0 come back), with lighting on and off.
 """
 
 from __future__ import annotations
@@ -469,6 +506,11 @@ _TILE_COLS = 256  # FBO tiles (2x2 pixels) per row
 
 class _Child:
     def __init__(self) -> None:
+        import OpenGL  # noqa: PLC0415
+
+        # No automatic glGetError after each call: it is invalid inside glBegin/glEnd for
+        # the raw entry points of the hot loop. Errors are checked explicitly instead.
+        OpenGL.ERROR_CHECKING = False
         from OpenGL import GL, osmesa  # noqa: PLC0415
         from OpenGL.raw.GL.VERSION import GL_1_0 as raw  # noqa: PLC0415
 
@@ -492,10 +534,12 @@ class _Child:
 
     # --- state ---------------------------------------------------------------------
     def _gl(self, path: str, fn, *args):
-        try:
-            fn(*args)
-        except self.GL.GLError as exc:  # error checking is on during state setup
-            raise MesaOracleError(f"{path}: OpenGL rejected {args!r}: {exc.description or exc.err}") from None
+        fn(*args)
+        err = self.GL.glGetError()
+        if err != self.GL.GL_NO_ERROR:
+            name = {0x500: "GL_INVALID_ENUM", 0x501: "GL_INVALID_VALUE", 0x502: "GL_INVALID_OPERATION"}.get(err, hex(err))
+            shown = [a.tolist() if isinstance(a, np.ndarray) else a for a in args]
+            raise MesaOracleError(f"{path}: OpenGL rejected {shown!r} with {name}")
 
     def apply_state(self, plan: dict) -> None:
         GL = self.GL
@@ -568,25 +612,30 @@ class _Child:
     # --- drawing -------------------------------------------------------------------
     def _draw_triangles(self, plan: dict, items, per_triangle) -> None:
         """items: iterable of (vertex index, back?) ; per_triangle(t, i, back) is called
-        before each triangle (outside glBegin/glEnd)."""
+        before each triangle (outside glBegin/glEnd). Uses the raw entry points (no
+        PyOpenGL wrapper) in this hot loop; errors are checked by the caller."""
         GL = self.GL
+        from OpenGL.raw.GL.VERSION import GL_1_0 as r  # noqa: PLC0415
+
         pos, nrm, col, helpers = plan["_pos"], plan["_nrm"], plan["_col"], plan["_helpers"]
-        glBegin, glEnd, glColor4f, glNormal3f, glVertex4f = (
-            GL.glBegin, GL.glEnd, GL.glColor4f, GL.glNormal3f, GL.glVertex4f)
-        glMatrixMode, glLoadMatrixd = GL.glMatrixMode, GL.glLoadMatrixd
+        proj = plan["_proj_cm"]
+        glBegin, glEnd, glColor4d, glNormal3d, glVertex4d = (
+            r.glBegin, r.glEnd, r.glColor4d, r.glNormal3d, r.glVertex4d)
+        glMatrixMode, glLoadMatrixd = r.glMatrixMode, r.glLoadMatrixd
+        PROJECTION, MODELVIEW, TRIANGLES = GL.GL_PROJECTION, GL.GL_MODELVIEW, GL.GL_TRIANGLES
         for t, (i, back) in enumerate(items):
             per_triangle(t, i, back)
-            glMatrixMode(GL.GL_PROJECTION)
-            glLoadMatrixd(plan["_proj_cm"][i])
-            glMatrixMode(GL.GL_MODELVIEW)
+            glMatrixMode(PROJECTION)
+            glLoadMatrixd(proj[i])
+            glMatrixMode(MODELVIEW)
             h = helpers[i]
             corners = (pos[i], h[4:8], h[0:4]) if back else (pos[i], h[0:4], h[4:8])
             c, n = col[i], nrm[i]
-            glBegin(GL.GL_TRIANGLES)
+            glBegin(TRIANGLES)
             for v in corners:
-                glColor4f(c[0], c[1], c[2], c[3])
-                glNormal3f(n[0], n[1], n[2])
-                glVertex4f(v[0], v[1], v[2], v[3])
+                glColor4d(c[0], c[1], c[2], c[3])
+                glNormal3d(n[0], n[1], n[2])
+                glVertex4d(v[0], v[1], v[2], v[3])
             glEnd()
 
     def feedback_colors(self, plan: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -697,26 +746,29 @@ class _Child:
         return out[:n], out[n:]
 
     def shade(self, plan: dict) -> dict[str, np.ndarray]:
-        plan["_pos"] = np.asarray(plan["positions"], np.float64)
-        plan["_nrm"] = np.asarray(plan["normals"], np.float64)
-        plan["_col"] = np.asarray(plan["colors"], np.float64)
+        import ctypes  # noqa: PLC0415
+
+        # Plain Python floats for the hot loop (the raw entry points take C doubles).
+        plan["_pos"] = [tuple(p) for p in plan["positions"]]
+        plan["_nrm"] = [tuple(p) for p in plan["normals"]]
+        plan["_col"] = [tuple(p) for p in plan["colors"]]
         h = np.asarray(plan["helpers"], np.float64)
-        plan["_helpers"] = h
+        plan["_helpers"] = [tuple(row) for row in h[:, :8].tolist()]
         # column-major projection matrices for glLoadMatrixd
-        plan["_proj_cm"] = [np.ascontiguousarray(p.reshape(4, 4).T) for p in h[:, 8:24]]
+        plan["_proj_cm"] = [(ctypes.c_double * 16)(*p.reshape(4, 4).T.reshape(-1)) for p in h[:, 8:24]]
         ctx = self.make_context()
-        try:
-            self.apply_state(plan)
-            front, back = self.feedback_colors(plan)
-            result = {"front": front, "back": back}
-            if plan["separate_specular"]:
-                fs, bs = self.secondary_colors(plan)
-                result["front_secondary"], result["back_secondary"] = fs, bs
-            err = self.GL.glGetError()
-            if err != self.GL.GL_NO_ERROR:
-                raise MesaOracleError(f"OpenGL error {err:#x} while drawing")
-        finally:
-            self.destroy_context(ctx)
+        # On an error the context is left alive (not destroyed): it may be mid-feedback,
+        # and OSMesaDestroyContext can crash then. The child process ends soon anyway.
+        self.apply_state(plan)
+        front, back = self.feedback_colors(plan)
+        result = {"front": front, "back": back}
+        if plan["separate_specular"]:
+            fs, bs = self.secondary_colors(plan)
+            result["front_secondary"], result["back_secondary"] = fs, bs
+        err = self.GL.glGetError()
+        if err != self.GL.GL_NO_ERROR:
+            raise MesaOracleError(f"OpenGL error {err:#x} while drawing")
+        self.destroy_context(ctx)
         return result
 
 
