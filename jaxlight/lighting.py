@@ -8,8 +8,11 @@ term. What it computes is chosen by the static :class:`~jaxlight.features.Featur
 light the key leaves out, or a term of a light (spot, attenuation, specular, the per-vertex eye
 vector, the back colour), is not in the traced program at all.
 
-Inputs are structure-of-arrays: V and n are tuples (x, y, z) of (N,) arrays. This layout is
-what XLA:CPU vectorises well (PERF_NOTES.md); :func:`shade` converts from and to (N, k).
+Layout, for speed on XLA:CPU (PERF_NOTES.md and ``benchmarks/``): vectors are
+structure-of-arrays, tuples (x, y, z) of (M,) arrays, so the geometry vectorises; colours are
+(M, 4) arrays built by broadcasting (weight[:, None] * rgba[None, :]), never by concatenating
+channels; and :func:`shade` evaluates the equation over blocks of vertices in a ``lax.scan``,
+so the per-light intermediates stay in cache instead of streaming through memory.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from .features import Features, LightKey
 from .safe import Vec3, dot, neg
 from .state import Light, LightingState, Material
 
-RGBA = tuple  # (r, g, b, a): four arrays or scalars
+BLOCK_SIZE = 16384  # vertices per block of the scan: ~1 MB of intermediates per light
 
 
 class Shaded(NamedTuple):
@@ -40,26 +43,21 @@ class Shaded(NamedTuple):
 
 
 class FaceMaterial(NamedTuple):
-    """One face's material with the vertex colour substituted where COLOR_MATERIAL says:
-    e_cm, a_cm, d_cm, s_cm (RGBA each) and the shininess s_rm."""
+    """One face's material, each RGBA (4,) or per-vertex (M, 4) where COLOR_MATERIAL puts
+    the vertex colour: e_cm, a_cm, d_cm, s_cm, and the shininess s_rm."""
 
-    emission: RGBA
-    ambient: RGBA
-    diffuse: RGBA
-    specular: RGBA
+    emission: Array
+    ambient: Array
+    diffuse: Array
+    specular: Array
     shininess: Array
 
 
-def face_material(material: Material, replaced: frozenset[str], color: RGBA | None) -> FaceMaterial:
+def face_material(material: Material, replaced: frozenset[str], color: Array | None) -> FaceMaterial:
     def prop(name):
-        if name in replaced:
-            return color
-        value = getattr(material, name)
-        return tuple(value[..., c] for c in range(4))
+        return color if name in replaced else getattr(material, name)
 
-    return FaceMaterial(
-        prop("emission"), prop("ambient"), prop("diffuse"), prop("specular"), material.shininess
-    )
+    return FaceMaterial(prop("emission"), prop("ambient"), prop("diffuse"), prop("specular"), material.shininess)
 
 
 class LightGeometry(NamedTuple):
@@ -80,18 +78,15 @@ def spot_factor(key: LightKey, light: Light, v: Vec3):
     """spot = (v ⊙ ŝ)^spot_exponent inside the cone (v · ŝ >= cos cutoff), 0 outside.
 
     v is the unit vector from the light to the vertex. A vertex exactly on the cone edge is
-    inside (the spec; Mesa tests strictly). cos 90° is taken as exactly 0 so that the
-    90° cone is exactly a half-space.
+    inside (the spec; Mesa tests strictly). cos 90° is taken as exactly 0, so that the 90°
+    cone is exactly a half-space.
     """
-    s_hat = safe.normalize(tuple(light.spot_direction[..., c] for c in range(3)))
+    s_hat = safe.normalize(_vec3(light.spot_direction))
     v_dot_s = dot(v, s_hat)
     cutoff = light.spot_cutoff
     cos_cutoff = jnp.where(cutoff == 90, 0.0, jnp.cos(jnp.deg2rad(cutoff)))
     inside = v_dot_s >= cos_cutoff
-    if key.spot_exponent:
-        falloff = safe.pow0(jnp.maximum(v_dot_s, 0), light.spot_exponent)
-    else:
-        falloff = 1.0  # x^0 = 1
+    falloff = safe.pow0(jnp.maximum(v_dot_s, 0), light.spot_exponent) if key.spot_exponent else 1.0
     return jnp.where(inside, falloff, 0.0)
 
 
@@ -100,14 +95,14 @@ def light_geometry(key: LightKey, light: Light, V: Vec3, VP_e: Vec3) -> LightGeo
 
     Each optional term runs under its own ``jax.named_scope`` ("attenuation", "spot",
     "specular"), so the compiled program shows which terms a key kept (the tests read it).
+    A positional light is at xyz / w; a directional one (w = 0) gives the same VP everywhere.
     """
     p = light.position
     if key.positional:
         to_light = safe.sub(tuple(p[..., c] / p[..., 3] for c in range(3)), V)
         VP = safe.normalize(to_light)
     else:
-        to_light = None
-        VP = safe.normalize(tuple(p[..., c] for c in range(3)))
+        VP = safe.normalize(_vec3(p))
     att_spot = 1.0
     if key.attenuated:
         with jax.named_scope("attenuation"):
@@ -122,23 +117,8 @@ def light_geometry(key: LightKey, light: Light, V: Vec3, VP_e: Vec3) -> LightGeo
     return LightGeometry(VP, att_spot, h)
 
 
-class Sums(NamedTuple):
-    """Running sums over lights, per channel (r, g, b): the light parts of the equation
-    before the face's material multiplies them.
-    ambient:  Σ att spot a_cli       diffuse:  Σ att spot (n ⊙ VP) d_cli
-    specular: Σ att spot f (n ⊙ ĥ)^s_rm s_cli"""
-
-    ambient: RGBA
-    diffuse: RGBA
-    specular: RGBA
-
-
-def _accumulate(total: RGBA, weight, color: Array) -> RGBA:
-    return tuple(total[c] + weight * color[..., c] for c in range(3))
-
-
 def face_terms(key: LightKey, light: Light, geo: LightGeometry, n: Vec3, shininess):
-    """(n ⊙ VP) and f (n ⊙ ĥ)^s_rm for one face's normal n."""
+    """(n ⊙ VP) and f (n ⊙ ĥ)^s_rm for one face's normal n, with f = [n · VP > 0]."""
     n_dot_VP = dot(n, geo.VP)
     diffuse = jnp.maximum(n_dot_VP, 0)
     specular = None
@@ -149,88 +129,137 @@ def face_terms(key: LightKey, light: Light, geo: LightGeometry, n: Vec3, shinine
     return diffuse, specular
 
 
-def _combine(m: FaceMaterial, a_cs: Array, sums: Sums, separate: bool, clamp: bool):
-    """c = e_cm + a_cm (a_cs + Σ att spot a_cli) + d_cm Σ(...) + s_cm Σ(...), alpha = d_cm's."""
-    primary, secondary = [], []
-    for c in range(3):
-        color = m.emission[c] + m.ambient[c] * (a_cs[..., c] + sums.ambient[c]) + m.diffuse[c] * sums.diffuse[c]
-        spec = m.specular[c] * sums.specular[c]
-        if separate:
-            secondary.append(spec)
+_RGB = jnp.asarray([1.0, 1.0, 1.0, 0.0])  # sums of products carry no alpha
+
+
+class FaceSum:
+    """The running sum over lights for one face, an (M, 4) array (alpha stays 0).
+
+    Where the material property is a constant, its product with the light's colour is
+    folded in as it goes (Mesa's "light products"): ``lit`` is
+    Σ att spot (a_cm a_cli + (n ⊙ VP) d_cm d_cli [+ f (n ⊙ ĥ)^s_rm s_cm s_cli]), and
+    ``secondary`` the specular part under SEPARATE_SPECULAR_COLOR. Where COLOR_MATERIAL makes
+    the property per-vertex, the light sum for it is kept apart in ``per_vertex[prop]`` and
+    multiplied by the vertex colour at the end.
+    """
+
+    def __init__(self, material: FaceMaterial, replaced: frozenset[str], separate: bool, zero: Array):
+        self.material = material
+        self.lit = zero
+        self.secondary = zero if separate else None
+        self.per_vertex = {prop: zero for prop in sorted(replaced) if prop != "emission"}
+
+    def add(self, prop: str, weight, light_color: Array) -> None:
+        """Add weight * m_prop * l_prop (prop = "ambient", "diffuse" or "specular")."""
+        w = weight[..., None] if jnp.ndim(weight) else weight
+        if prop in self.per_vertex:
+            self.per_vertex[prop] = self.per_vertex[prop] + w * (light_color * _RGB)
+            return
+        product = getattr(self.material, prop) * light_color * _RGB
+        if prop == "specular" and self.secondary is not None:
+            self.secondary = self.secondary + w * product
         else:
-            color = color + spec
-        primary.append(color)
-    alpha = m.diffuse[3]
-    if clamp:
-        primary = [jnp.clip(x, 0, 1) for x in primary]
-        secondary = [jnp.clip(x, 0, 1) for x in secondary]
-        alpha = jnp.clip(alpha, 0, 1)
-    if separate:
-        secondary.append(0.0)
-    return primary + [alpha], secondary or None
+            self.lit = self.lit + w * product
+
+    @property
+    def accumulators(self):
+        return (self.lit, self.secondary, self.per_vertex)
+
+    @accumulators.setter
+    def accumulators(self, values) -> None:
+        self.lit, self.secondary, self.per_vertex = values
+
+    def colors(self, a_cs: Array, clamp: bool):
+        """c = e_cm + a_cm a_cs + (the sum), with alpha = d_cm's; and the secondary colour."""
+        m = self.material
+        c = m.emission + m.ambient * a_cs + self.lit
+        for prop, total in self.per_vertex.items():
+            c = c + getattr(m, prop) * total
+        channel = jnp.arange(4)
+        c = jnp.where(channel == 3, m.diffuse[..., 3:4], c)  # alpha: no concatenation
+        secondary = self.secondary
+        if clamp:
+            c = jnp.clip(c, 0, 1)
+            if secondary is not None:
+                secondary = jnp.clip(secondary, 0, 1)
+        # The secondary colour's alpha is 0 (the spec; Mesa gives 1, which the sum ignores).
+        return c, secondary
 
 
-def light_soa(
-    features: Features, state: LightingState, V: Vec3, n: Vec3, color: RGBA | None
-) -> tuple[RGBA, RGBA, RGBA | None, RGBA | None]:
-    """The equation on structure-of-arrays input. Returns front, back, and the two secondary
-    colours (None unless SEPARATE_SPECULAR_COLOR), each a tuple of 4 channels."""
+def light_vertices(
+    features: Features, state: LightingState, V: Vec3, n: Vec3, color: Array | None
+) -> tuple[Array, Array, Array | None, Array | None]:
+    """The equation for one block of M vertices: V and n are (x, y, z) tuples of (M,)
+    arrays, ``color`` the (M, 4) vertex colours (or None when nothing reads them). Returns the
+    front, back, front secondary and back secondary colours, (M, 4) each (None where absent)."""
     if not features.lighting:
-        rgba = tuple(color)
-        if features.clamp:
-            rgba = tuple(jnp.clip(x, 0, 1) for x in rgba)
-        return rgba, rgba, None, None
+        c = jnp.clip(color, 0, 1) if features.clamp else color
+        return c, c, None, None
 
-    zero = jnp.zeros_like(n[0])
+    zero = jnp.zeros(n[0].shape + (4,), n[0].dtype)
     if features.local_viewer:
         with jax.named_scope("eye_vector"):
             VP_e = safe.normalize(neg(V))
     else:
         VP_e = (0.0, 0.0, 1.0)  # the viewer at infinity along +z
-    front = face_material(state.front, features.color_material_front, color)
-    back = face_material(state.back, features.color_material_back, color)
-    ambient = (zero,) * 3
-    diffuse = {"front": (zero,) * 3, "back_color": (zero,) * 3}
-    specular = {"front": (zero,) * 3, "back_color": (zero,) * 3}
-    # The back colour: the same equation with the back material and the normal negated.
-    faces = [("front", n, front)] + ([("back_color", neg(n), back)] if features.two_side else [])
+    sep = features.separate_specular
+    front = FaceSum(face_material(state.front, features.color_material_front, color),
+                    features.color_material_front, sep, zero)
+    faces = [("front", n, front)]
+    if features.two_side:
+        # The back colour: the same equation with the back material and the normal negated.
+        back = FaceSum(face_material(state.back, features.color_material_back, color),
+                       features.color_material_back, sep, zero)
+        faces.append(("back_color", neg(n), back))
 
     for key in features.lights:
         light = state.lights[key.index]
         with jax.named_scope(f"light{key.index}"):
             geo = light_geometry(key, light, V, VP_e)
-            if key.ambient:
-                ambient = _accumulate(ambient, geo.att_spot, light.ambient)
-            for name, n_face, m in faces:
+            for name, n_face, face in faces:
                 with jax.named_scope(name):
-                    d, s = face_terms(key, light, geo, n_face, m.shininess)
+                    diffuse, specular = face_terms(key, light, geo, n_face, face.material.shininess)
+                    if key.ambient:
+                        face.add("ambient", geo.att_spot, light.ambient)
                     if key.diffuse:
-                        diffuse[name] = _accumulate(diffuse[name], geo.att_spot * d, light.diffuse)
+                        face.add("diffuse", geo.att_spot * diffuse, light.diffuse)
                     if key.specular:
-                        specular[name] = _accumulate(specular[name], geo.att_spot * s, light.specular)
-        # XLA:CPU fuses every light into one huge expression and slows down by 16-60x
-        # (PERF_NOTES.md); a barrier per light keeps each light its own loop.
-        ambient, diffuse, specular = jax.lax.optimization_barrier((ambient, diffuse, specular))
+                        face.add("specular", geo.att_spot * specular, light.specular)
 
     a_cs = state.light_model.ambient
-    sep, clamp = features.separate_specular, features.clamp
-    front_c, front_s = _combine(front, a_cs, Sums(ambient, diffuse["front"], specular["front"]), sep, clamp)
-    if features.two_side:
-        with jax.named_scope("back_color"):
-            back_c, back_s = _combine(
-                back, a_cs, Sums(ambient, diffuse["back_color"], specular["back_color"]), sep, clamp
-            )
-    else:
-        back_c, back_s = front_c, front_s
+    front_c, front_s = front.colors(a_cs, features.clamp)
+    if not features.two_side:
+        return front_c, front_c, front_s, front_s
+    with jax.named_scope("back_color"):
+        back_c, back_s = back.colors(a_cs, features.clamp)
     return front_c, back_c, front_s, back_s
 
 
-def _soa(x: Array, k: int) -> tuple:
-    return tuple(x[..., c] for c in range(k))
+def _vec3(x: Array) -> Vec3:
+    return (x[..., 0], x[..., 1], x[..., 2])
 
 
-def _aos(channels, like: Array) -> Array:
-    return jnp.stack([jnp.broadcast_to(c, like.shape).astype(like.dtype) for c in channels], axis=-1)
+def blocked(fn, n: int, arrays: tuple, block_size: int = BLOCK_SIZE):
+    """Apply ``fn(*blocks)`` to consecutive blocks of ``block_size`` rows of each (N, ...)
+    array in ``arrays`` (None entries pass through) with ``lax.scan``, and join the (rows, ...)
+    outputs back to N rows. N is padded with zeros to a whole number of blocks; the safe
+    functions keep the padding finite and it is cut off again."""
+    if n <= block_size:
+        return fn(*arrays)
+    blocks = -(-n // block_size)
+    pad = blocks * block_size - n
+
+    def split(x):
+        if x is None:
+            return None
+        x = jnp.pad(x, [(0, pad)] + [(0, 0)] * (x.ndim - 1))
+        return x.reshape((blocks, block_size) + x.shape[1:])
+
+    def step(carry, xs):
+        return carry, fn(*xs)
+
+    _, out = jax.lax.scan(step, None, tuple(split(x) for x in arrays))
+    return jax.tree_util.tree_map(lambda y: y.reshape((blocks * block_size,) + y.shape[2:])[:n], out)
 
 
 def shade(
@@ -239,18 +268,20 @@ def shade(
     V: Float[Array, "N 3"],
     n: Float[Array, "N 3"],
     colors: Float[Array, "N 4"] | None = None,
+    *,
+    block_size: int = BLOCK_SIZE,
 ) -> Shaded:
     """Light eye-space vertices V with eye-space normals n (used as given: GL_NORMALIZE and
     GL_RESCALE_NORMAL belong to :mod:`jaxlight.transform`). ``colors`` are the per-vertex
     glColor values; None means ``state.current_color`` for every vertex. Pure and
-    traceable: jit it with ``features`` static (see :func:`jaxlight.shade_vertices`)."""
-    like = n[..., 0]
-    if colors is None:
-        colors = jnp.broadcast_to(state.current_color, like.shape + (4,))
-    color = _soa(colors, 4) if features.needs_vertex_colors else None
-    f, b, fs, bs = light_soa(features, state, _soa(V, 3), _soa(n, 3), color)
-    front = _aos(f, like)
-    back = front if b is f else _aos(b, like)
-    front_s = None if fs is None else _aos(fs, like)
-    back_s = None if bs is None else (front_s if bs is fs else _aos(bs, like))
+    traceable: jit it with ``features`` static (as :func:`jaxlight.shade_vertices` does)."""
+    if not features.needs_vertex_colors:
+        colors = None
+    elif colors is None:
+        colors = jnp.broadcast_to(state.current_color, n.shape[:-1] + (4,)).astype(n.dtype)
+
+    def block(V, n, colors):
+        return light_vertices(features, state, _vec3(V), _vec3(n), colors)
+
+    front, back, front_s, back_s = blocked(block, n.shape[0], (V, n, colors), block_size)
     return Shaded(front, back, front_s, back_s)

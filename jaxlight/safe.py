@@ -56,7 +56,7 @@ def normalize(v: Vec3) -> Vec3:
     """
     n2 = dot(v, v)
     ok = n2 > 0
-    inv = jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, n2, 1)), 0)
+    inv = jnp.where(ok, 1 / jnp.sqrt(jnp.where(ok, n2, 1)), 0)  # XLA:CPU's rsqrt is 5x slower
     return scale(v, inv)
 
 
@@ -79,7 +79,7 @@ def _normalize_robust(v: Vec3):
     inv_m = jnp.where(ok, 1 / jnp.where(ok, m, 1), 0)
     u = scale(v, inv_m)
     u2 = dot(u, u)
-    inv_u = jnp.where(ok, jax.lax.rsqrt(jnp.where(ok, u2, 1)), 0)
+    inv_u = jnp.where(ok, 1 / jnp.sqrt(jnp.where(ok, u2, 1)), 0)
     return scale(u, inv_u), inv_m * inv_u  # n̂, 1/|v|
 
 
@@ -101,14 +101,16 @@ def pow0(x, s):
       d/ds at x = 0: 0 (x^s log x -> 0 as x -> 0+ for s > 0).
     Elsewhere they are the exact s x^(s-1) and x^s log x, kept finite for denormal x.
     """
-    return jnp.power(x, s)
+    # exp(s log x) rather than jnp.power: XLA:CPU vectorises exp and log, not pow (4x faster).
+    pos = x > 0
+    return jnp.where(pos, jnp.exp(s * jnp.log(jnp.where(pos, x, 1))), jnp.where(s == 0, 1.0, 0.0))
 
 
 @pow0.defjvp
 def _pow0_jvp(primals, tangents):
     x, s = primals
     dx, ds = tangents
-    y = jnp.power(x, s)
+    y = pow0(x, s)
     pos = x > 0
     x_safe = jnp.where(pos, x, 1)
     big = jnp.finfo(jnp.result_type(y)).max

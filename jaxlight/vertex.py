@@ -12,17 +12,29 @@ from jaxtyping import Array, Float
 
 from . import transform
 from .features import Features, features_of
-from .lighting import Shaded, shade
+from .lighting import BLOCK_SIZE, Shaded, blocked, light_vertices
 from .state import LightingState
 
 
-@partial(jax.jit, static_argnums=0)
-def _shade_vertices(features: Features, state, modelview, positions, normals, colors) -> Shaded:
-    V = transform.eye_positions(modelview, positions)
-    n = transform.eye_normals(
-        modelview, normals, normalize=state.normalize, rescale_normal=state.rescale_normal
-    )
-    return shade(features, state, V, n, colors)
+@partial(jax.jit, static_argnums=0, static_argnames="block_size")
+def _shade_vertices(features: Features, state, modelview, positions, normals, colors, block_size=BLOCK_SIZE) -> Shaded:
+    if not features.needs_vertex_colors:
+        colors = None
+    elif colors is None:
+        colors = jnp.broadcast_to(state.current_color, normals.shape[:-1] + (4,)).astype(normals.dtype)
+
+    def block(positions, normals, colors):
+        V = transform.eye_positions(modelview, positions)
+        n = transform.eye_normals(
+            modelview, normals, normalize=state.normalize, rescale_normal=state.rescale_normal
+        )
+        return light_vertices(features, state, _vec3(V), _vec3(n), colors)
+
+    return Shaded(*blocked(block, positions.shape[0], (positions, normals, colors), block_size))
+
+
+def _vec3(x):
+    return (x[..., 0], x[..., 1], x[..., 2])
 
 
 def shade_vertices(

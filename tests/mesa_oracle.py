@@ -800,3 +800,16 @@ if __name__ == "__main__":
         sys.stderr.write("tests.mesa_oracle child: run it through shade_vertices (needs PYOPENGL_PLATFORM=osmesa)\n")
         sys.exit(2)
     sys.exit(_child_main(sys.argv[1:]))
+
+
+def require_mesa(driver: str = "llvmpipe") -> None:
+    """In a test: skip with the reason when Mesa is unavailable, but fail under CI=true
+    (the project rule: with CI=true the Mesa tests must run, never skip)."""
+    import pytest
+
+    reason = mesa_unavailable_reason(driver)
+    if reason is None:
+        return
+    if os.environ.get("CI", "").strip().lower() in ("true", "1"):
+        pytest.fail(f"CI=true and the Mesa oracle ({driver}) is unavailable, so the Mesa tests cannot run: {reason}")
+    pytest.skip(f"Mesa/OSMesa ({driver}) not available: {reason}")

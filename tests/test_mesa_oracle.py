@@ -27,13 +27,7 @@ ATOL = 2e-6
 _CI = os.environ.get("CI", "").strip().lower() in ("true", "1")
 
 
-def _require(driver: str = "llvmpipe") -> None:
-    reason = mo.mesa_unavailable_reason(driver)
-    if reason is None:
-        return
-    if _CI:
-        pytest.fail(f"CI=true and the Mesa oracle ({driver}) is unavailable, so the Mesa tests cannot run: {reason}")
-    pytest.skip(f"Mesa/OSMesa ({driver}) not available: {reason}")
+_require = mo.require_mesa
 
 
 def _unit(*v: float) -> list[float]:

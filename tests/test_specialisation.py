@@ -91,19 +91,19 @@ def test_spot_term_only_for_spot_lights():
     assert not has_scope(scopes, "spot") and count(text, "cosine") == 0
     _, text_spot, scopes_spot = compiled(state.with_light(0, spot_cutoff=30.0))
     assert has_scope(scopes_spot, "spot") and count(text_spot, "cosine") >= 1
-    # A spot with exponent 0 is a plain cone test: no power.
-    assert count(text_spot, "power") == 0
+    # A spot with exponent 0 is a plain cone test: no exp(s log x).
+    assert count(text_spot, "exponential") == 0
     _, text_exp, _ = compiled(state.with_light(0, spot_cutoff=30.0, spot_exponent=8.0))
-    assert count(text_exp, "power") >= 1
+    assert count(text_exp, "exponential") >= 1
 
 
 def test_specular_path_absent_when_no_specular_can_arise():
-    # Default material specular is black: no half vector, no power.
+    # Default material specular is black: no half vector, no exp(s log x).
     state = lit().with_light(0, enabled=True)
     _, text, scopes = compiled(state)
-    assert not has_scope(scopes, "specular") and count(text, "power") == 0
+    assert not has_scope(scopes, "specular") and count(text, "exponential") == 0
     _, text_s, scopes_s = compiled(lit(front=SHINY).with_light(0, enabled=True))
-    assert has_scope(scopes_s, "specular") and count(text_s, "power") >= 1
+    assert has_scope(scopes_s, "specular") and count(text_s, "exponential") >= 1
     # A black light specular removes it too.
     _, _, scopes_l = compiled(lit(front=SHINY).with_light(0, enabled=True, specular=(0, 0, 0, 1)))
     assert not has_scope(scopes_l, "specular")
@@ -143,7 +143,7 @@ def test_back_colour_only_with_two_side():
 def test_lighting_disabled_compiles_no_light():
     _, text, scopes = compiled(jl.LightingState.default().with_light(0, enabled=True))
     assert not has_scope(scopes, "light0")
-    assert count(text, "power") == 0 and count(text, "rsqrt") == 0
+    assert count(text, "exponential") == 0 and count(text, "sqrt") == 0
 
 
 def test_specialised_and_general_kernels_agree():

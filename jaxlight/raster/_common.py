@@ -1,0 +1,121 @@
+"""Small shared helpers: enum parsing, overflow checks, tile <-> image layout."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+
+def norm_enum(value, allowed, name, allow_none=False):
+    """Accept ``GL_``-prefixed, any-case enum strings (SCENE_FORMAT.md); None if allowed."""
+    if value is None or value is False:
+        if allow_none:
+            return None
+        raise ValueError(f"{name} must be one of {allowed}, got None")
+    if not isinstance(value, str):
+        raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+    v = value.upper()
+    if v.startswith("GL_"):
+        v = v[3:]
+    if v not in allowed:
+        raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+    return v
+
+
+def is_traced(*xs) -> bool:
+    return any(isinstance(x, jax.core.Tracer) for x in xs)
+
+
+def check_capacity(x, needed, capacity, field, planner):
+    """Raise at run time (also under jit) when ``needed > capacity``; never drop silently."""
+    msg = (
+        f"jaxlight.raster: RasterPlan.{field} is too small for this geometry "
+        f"(capacity {capacity}); measure a new plan with jaxlight.raster.{planner}(...) "
+        f"(pass margin > 1 for geometry that moves) or raise {field}"
+    )
+    return eqx.error_if(x, needed > capacity, msg)
+
+
+def tiles_to_image(per_tile, ntx, nty, ts, width, height):
+    """(ntiles, ts*ts, ...) in window orientation -> (H, W, ...) image, row 0 = top."""
+    rest = per_tile.shape[2:]
+    a = per_tile.reshape((nty, ntx, ts, ts) + rest)
+    a = jnp.moveaxis(a, 2, 1).reshape((nty * ts, ntx * ts) + rest)
+    return a[:height, :width][::-1]
+
+
+def pixel_centres(width, height):
+    """Window coordinates (x_w, y_w) of the pixel centres of the (H, W) output image."""
+    px = jnp.arange(width, dtype=jnp.float32) + 0.5
+    py = (height - 1 - jnp.arange(height, dtype=jnp.float32)) + 0.5
+    return jnp.broadcast_to(px[None, :], (height, width)), jnp.broadcast_to(py[:, None], (height, width))
+
+
+def homogeneous_bary(corners, px, py, width, height):
+    """Perspective-correct barycentrics of window point (px, py) w.r.t. clip-space corners.
+
+    With ``u_k = (x_k + w_k) W/2 - px w_k`` and ``v_k = (y_k + w_k) H/2 - py w_k`` (the
+    homogeneous window coordinates of corner k relative to the pixel),
+    ``a_0 = u_1 v_2 - u_2 v_1`` (and cyclically) are proportional to ``b_k / w_pixel`` for the
+    point of the triangle's plane seen through the pixel (Olano & Greer's 2-D homogeneous
+    rasterization), so ``b_k = a_k / (a_0 + a_1 + a_2)``.  Valid for corners behind the eye.
+
+    corners (..., 3, 4); px, py broadcastable to (...).  Returns (b (..., 3), ok (...)) with
+    ``ok`` false where the denominator vanishes (edge-on triangle); b is 0 there and its
+    gradient finite.
+    """
+    x, y, w = corners[..., 0], corners[..., 1], corners[..., 3]
+    u = (x + w) * (width / 2) - px[..., None] * w
+    v = (y + w) * (height / 2) - py[..., None] * w
+    u1, u2 = jnp.roll(u, -1, axis=-1), jnp.roll(u, -2, axis=-1)
+    v1, v2 = jnp.roll(v, -1, axis=-1), jnp.roll(v, -2, axis=-1)
+    a = u1 * v2 - u2 * v1
+    s = jnp.sum(a, axis=-1)
+    ok = (s != 0) & jnp.isfinite(s)
+    s_safe = jnp.where(ok, s, 1.0)
+    b = jnp.where(ok[..., None], a / s_safe[..., None], 0.0)
+    return b, ok
+
+
+def depth_from_bary(corners, b):
+    """Window depth and clip w of the point ``sum_k b_k V_k``: ``z_w = (z/w + 1) / 2``."""
+    zc = jnp.sum(b * corners[..., 2], axis=-1)
+    wc = jnp.sum(b * corners[..., 3], axis=-1)
+    ok = wc != 0
+    zndc = zc / jnp.where(ok, wc, 1.0)
+    return jnp.where(ok, (zndc + 1.0) * 0.5, 1.0), wc
+
+
+# --------------------------------------------------------------- structure-of-arrays forms
+# Per-pixel math on trailing axes of size 3 or 4 is an XLA:CPU cliff (PERF_NOTES.md), so
+# the per-pixel passes gather each scalar of a face separately and unroll the corners.
+
+def gather_corners(clip, triangles, face):
+    """``[(x_k, y_k, z_k, w_k) for k in 0..2]`` of ``face`` (any shape), each shaped like it."""
+    f = jnp.maximum(face, 0)
+    out = []
+    for k in range(3):
+        v = triangles[:, k][f]
+        out.append(tuple(clip[:, c][v] for c in range(4)))
+    return out
+
+
+def bary_soa(corners, px, py, width, height):
+    """:func:`homogeneous_bary` on gathered corners: returns ``([b0, b1, b2], ok)``."""
+    sx, sy = width / 2, height / 2
+    u = [(x + w) * sx - px * w for (x, y, z, w) in corners]
+    v = [(y + w) * sy - py * w for (x, y, z, w) in corners]
+    a = [u[(k + 1) % 3] * v[(k + 2) % 3] - u[(k + 2) % 3] * v[(k + 1) % 3] for k in range(3)]
+    s = a[0] + a[1] + a[2]
+    ok = (s != 0) & jnp.isfinite(s)
+    inv = jnp.where(ok, 1.0 / jnp.where(ok, s, 1.0), 0.0)
+    return [ak * inv for ak in a], ok
+
+
+def zw_soa(corners, b):
+    """Window depth ``(z/w + 1)/2`` and clip ``w`` of the point ``sum_k b_k V_k``."""
+    zc = sum(bk * c[2] for bk, c in zip(b, corners))
+    wc = sum(bk * c[3] for bk, c in zip(b, corners))
+    ok = wc != 0
+    return jnp.where(ok, (zc / jnp.where(ok, wc, 1.0) + 1.0) * 0.5, 1.0), wc

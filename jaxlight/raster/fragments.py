@@ -1,0 +1,163 @@
+"""The rasterizer's outputs (Equinox pytrees) and its static capacity plan."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import equinox as eqx
+from jaxtyping import Array, Bool, Float, Int
+
+
+class Fragments(eqx.Module):
+    """Hard (OpenGL) rasterization of one draw call: the front-most fragment of each pixel.
+
+    Images are ``(H, W)``, row 0 = top (window y = H - 1), as ``glReadPixels`` then flipped.
+
+    Attributes:
+        face_id: index of the triangle that owns the pixel, -1 where none.
+        bary: perspective-correct barycentrics ``(b0, b1, b2)`` of the pixel centre with
+            respect to the *original* corners of ``face_id`` (clipping never changes them);
+            0 where ``face_id == -1``.  Differentiable w.r.t. the clip-space positions.
+        depth: window depth ``z_w = (z_ndc + 1) / 2`` in [0, 1]; 1 (the cleared depth)
+            where no face.
+        front_facing: the face's window-space winding agrees with ``front_face``.
+        triangles: the ``(M, 3)`` vertex indices that were rasterized (carried so that
+            :func:`~jaxlight.raster.interpolate` can look up per-vertex attributes).
+    """
+
+    face_id: Int[Array, "H W"]
+    bary: Float[Array, "H W 3"]
+    depth: Float[Array, "H W"]
+    front_facing: Bool[Array, "H W"]
+    triangles: Int[Array, "M 3"]
+
+    @property
+    def mask(self) -> Bool[Array, "H W"]:
+        """Pixels covered by some face."""
+        return self.face_id >= 0
+
+
+class SoftFragments(eqx.Module):
+    """Soft (SoftRas / PyTorch3D) rasterization: the K nearest candidate faces of each pixel.
+
+    Entries are ordered nearest first (by window depth); unused entries have
+    ``face_id == -1``.  Distances are in PyTorch3D's units: squared, in NDC where the
+    shorter image side spans [-1, 1] (one pixel = ``2 / min(H, W)``).
+
+    Attributes:
+        face_id: ``(H, W, K)`` candidate faces, -1 for none.
+        bary: perspective-correct barycentrics clipped to the triangle
+            (``max(b, 0) / sum``), for attribute lookup as PyTorch3D does.
+        dist: signed squared distance from the pixel centre to the face's (near-clipped)
+            window-space outline: negative inside, positive outside.
+        zbuf: view depth of the (clipped-barycentric) surface point: clip ``w``, which is
+            ``-z_eye`` for a perspective projection (PyTorch3D's ``zbuf``).
+        depth: window depth ``z_w`` of the same point.
+        triangles: the ``(M, 3)`` vertex indices.
+    """
+
+    face_id: Int[Array, "H W K"]
+    bary: Float[Array, "H W K 3"]
+    dist: Float[Array, "H W K"]
+    zbuf: Float[Array, "H W K"]
+    depth: Float[Array, "H W K"]
+    triangles: Int[Array, "M 3"]
+
+    @property
+    def mask(self) -> Bool[Array, "H W K"]:
+        return self.face_id >= 0
+
+
+@dataclasses.dataclass(frozen=True)
+class RasterPlan:
+    """Static capacities of the binned rasterizer (hashable: a static jit argument).
+
+    The screen is cut into ``tile_size`` x ``tile_size`` pixel tiles; every primitive
+    generates one (tile, primitive) pair per tile its bounding box touches.
+
+    Attributes:
+        tile_size: tile edge in pixels.
+        pair_capacity: room for (tile, primitive) pairs.
+        clip_capacity: room for triangles that Mesa's clipper must cut (they cross a
+            frustum plane); each becomes up to 7 sub-triangles.  Hard mode only.
+        classes: ``((faces_per_tile, n_tiles), ...)`` with decreasing ``faces_per_tile``:
+            the tiles, sorted by their number of candidate primitives, are handed out in
+            that order; a class evaluates ``n_tiles`` tiles against ``faces_per_tile``
+            candidates each.  Tiles with no candidate need no class.
+
+    A kernel given a plan that is too small for its input never drops a face: it raises
+    (``eqx.error_if``) and names the field to raise.  :func:`plan_rasterize` and
+    :func:`plan_rasterize_soft` measure an input and return a sufficient plan.
+    """
+
+    tile_size: int
+    pair_capacity: int
+    clip_capacity: int
+    classes: tuple[tuple[int, int], ...]
+
+    def __post_init__(self):
+        ts = self.tile_size
+        if ts < 1 or ts > 64:
+            raise ValueError(f"tile_size must be in [1, 64], got {ts}")
+        if self.pair_capacity < 1:
+            raise ValueError(f"pair_capacity must be >= 1, got {self.pair_capacity}")
+        if self.clip_capacity < 0:
+            raise ValueError(f"clip_capacity must be >= 0, got {self.clip_capacity}")
+        prev = None
+        for f, t in self.classes:
+            if f < 1 or t < 1:
+                raise ValueError(f"classes entries must be positive, got {self.classes}")
+            if prev is not None and f > prev:
+                raise ValueError(f"classes must have decreasing faces_per_tile, got {self.classes}")
+            prev = f
+
+    @property
+    def max_faces_per_tile(self) -> int:
+        return self.classes[0][0] if self.classes else 0
+
+    @property
+    def tiles_capacity(self) -> int:
+        return sum(t for _, t in self.classes)
+
+    def union(self, other: "RasterPlan") -> "RasterPlan":
+        """A plan at least as large as both (same tile size): grow, never shrink."""
+        if other.tile_size != self.tile_size:
+            raise ValueError("cannot merge plans with different tile sizes")
+        return _merge_classes(self, other)
+
+
+def _merge_classes(a: RasterPlan, b: RasterPlan) -> RasterPlan:
+    # capacity of a plan for "the r-th fullest tile" is a step function; take the max.
+    def steps(p):
+        out, r = [], 0
+        for f, t in p.classes:
+            out.append((r + t, f))
+            r += t
+        return out
+
+    bounds = sorted({r for r, _ in steps(a)} | {r for r, _ in steps(b)})
+
+    def cap(p, rank):
+        r0 = 0
+        for f, t in p.classes:
+            if rank < r0 + t:
+                return f
+            r0 += t
+        return 0
+
+    classes, start = [], 0
+    for end in bounds:
+        f = max(cap(a, start), cap(b, start))
+        if f == 0:
+            break
+        if classes and classes[-1][0] == f:
+            classes[-1] = (f, classes[-1][1] + end - start)
+        else:
+            classes.append((f, end - start))
+        start = end
+    return RasterPlan(
+        tile_size=a.tile_size,
+        pair_capacity=max(a.pair_capacity, b.pair_capacity),
+        clip_capacity=max(a.clip_capacity, b.clip_capacity),
+        classes=tuple(classes),
+    )

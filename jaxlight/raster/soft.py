@@ -1,0 +1,401 @@
+"""Soft rasterization (SoftRas / PyTorch3D): K nearest candidate faces per pixel, blended.
+
+Conventions are PyTorch3D's (``RasterizationSettings`` / ``BlendParams``):
+
+* distances are squared, in NDC units where the shorter image side spans [-1, 1]
+  (one pixel = ``2 / min(H, W)``), negative inside the face;
+* ``blur_radius`` is a threshold on that squared distance (the face's box grows by
+  ``sqrt(blur_radius)``); by default ``blur_radius = log(1/1e-4 - 1) * sigma``, where the
+  face's probability ``sigmoid(-d / sigma)`` has fallen to 1e-4;
+* ``faces_per_pixel`` K nearest faces (by depth) are kept per pixel;
+* blending is ``softmax_rgb_blend`` (see :func:`blend_soft`).
+
+Each face is first clipped against the near plane ``z >= -w`` in clip space (at most four
+corners), so faces with corners behind the eye have a correct window-space outline;
+barycentrics are always with respect to the original corners (2-D homogeneous formula).
+
+Scaling: candidates come from screen tiles exactly as in hard mode; there is no
+pixels x faces array.  The selection (which K faces) is discrete and computed without
+gradients; distances, barycentrics and depths of the K selected faces are then recomputed
+differentiably per pixel, so gradients w.r.t. clip-space positions flow through them.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from ._common import bary_soa, check_capacity, gather_corners, homogeneous_bary, zw_soa, is_traced, norm_enum, pixel_centres, tiles_to_image
+from .binning import gather_classes, make_pairs, plan_from_counts, tile_counts, tile_grid, tile_ranges
+from .fragments import RasterPlan, SoftFragments
+
+CULL_MODES = ("FRONT", "BACK", "FRONT_AND_BACK")
+FRONT_FACES = ("CCW", "CW")
+
+
+def default_blur_radius(sigma: float) -> float:
+    """PyTorch3D's choice: the squared distance where ``sigmoid(-d/sigma)`` is 1e-4."""
+    return math.log(1.0 / 1e-4 - 1.0) * sigma
+
+
+def _ndc_per_px(width, height):
+    return 2.0 / min(width, height)
+
+
+def near_polygons(corners: Float[Array, "M 3 4"], width: int, height: int):
+    """Clip each triangle against the near plane ``z + w >= 0``: at most 4 corners.
+
+    Returns window coordinates ``(M, 4, 3)`` (x_w, y_w, z_w) of the polygon, padded by
+    repeating its first corner (a zero-length closing edge), and the corner count.
+    """
+    d = corners[..., 2] + corners[..., 3]  # (M,3)
+    keep = d >= 0
+    nxt = jnp.roll(corners, -1, axis=1)
+    dn = jnp.roll(d, -1, axis=1)
+    cross = keep != jnp.roll(keep, -1, axis=1)
+    den = d - dn
+    t = jnp.where(cross, d / jnp.where(cross & (den != 0), den, 1.0), 0.0)
+    inter = corners + t[..., None] * (nxt - corners)
+    cand = jnp.stack([corners, inter], axis=2).reshape(-1, 6, 4)
+    emit = jnp.stack([keep, cross], axis=2).reshape(-1, 6)
+    slot = jnp.cumsum(emit, axis=1) - 1
+    n = jnp.sum(emit, axis=1)
+    # gather: for output slot s take the candidate whose slot == s (first corner if s >= n)
+    onehot = emit[:, :, None] & (slot[:, :, None] == jnp.arange(4)[None, None, :])  # (M,6,4)
+    first = jnp.argmax(emit, axis=1)
+    src = jnp.where(jnp.any(onehot, axis=1), jnp.argmax(onehot, axis=1), first[:, None])  # (M,4)
+    poly = jnp.take_along_axis(cand, src[..., None], axis=1)  # (M,4,4)
+    w = poly[..., 3]
+    ok_w = w > 0
+    ws = jnp.where(ok_w, w, 1.0)
+    xw = (poly[..., 0] / ws + 1.0) * (width / 2)
+    yw = (poly[..., 1] / ws + 1.0) * (height / 2)
+    zw = (poly[..., 2] / ws + 1.0) * 0.5
+    win = jnp.stack([xw, yw, zw], axis=-1)
+    valid = (n >= 3) & jnp.all(ok_w, axis=1) & jnp.all(jnp.isfinite(win), axis=(1, 2))
+    win = jnp.where(valid[:, None, None], win, 0.0)
+    return win, n, valid
+
+
+def _poly_area2(win):
+    x, y = win[..., 0], win[..., 1]
+    return jnp.sum(x * jnp.roll(y, -1, axis=-1) - jnp.roll(x, -1, axis=-1) * y, axis=-1)
+
+
+def soft_primitives(clip, triangles, width, height, *, blur_radius, cull, front_face):
+    corners = clip[triangles]
+    win, n, valid = near_polygons(corners, width, height)
+    area2 = _poly_area2(win)
+    orient = jnp.sign(area2)
+    valid = valid & (area2 != 0)
+    ccw = area2 > 0
+    front = ccw if front_face == "CCW" else ~ccw
+    if cull == "FRONT":
+        valid = valid & ~front
+    elif cull == "BACK":
+        valid = valid & front
+    elif cull == "FRONT_AND_BACK":
+        valid = valid & False
+    r = math.sqrt(blur_radius) / _ndc_per_px(width, height)  # blur radius in pixels
+    x, y = win[..., 0], win[..., 1]
+    imin = jnp.ceil(jnp.min(x, axis=1) - r - 0.5)
+    imax = jnp.floor(jnp.max(x, axis=1) + r - 0.5)
+    jmin = jnp.ceil(jnp.min(y, axis=1) - r - 0.5)
+    jmax = jnp.floor(jnp.max(y, axis=1) + r - 0.5)
+    big = 2.0**24
+    imin = jnp.clip(imin, -1, big).astype(jnp.int32)
+    imax = jnp.clip(imax, -1, big).astype(jnp.int32)
+    jmin = jnp.clip(jmin, -1, big).astype(jnp.int32)
+    jmax = jnp.clip(jmax, -1, big).astype(jnp.int32)
+    imin, imax = jnp.maximum(imin, 0), jnp.minimum(imax, width - 1)
+    jmin, jmax = jnp.maximum(jmin, 0), jnp.minimum(jmax, height - 1)
+    valid = valid & (imin <= imax) & (jmin <= jmax)
+    return dict(win=win, orient=orient, valid=valid, imin=imin, imax=imax, jmin=jmin, jmax=jmax)
+
+
+def _seg_dist2_inside(px, py, ax, ay, bx, by, orient):
+    """Squared distance from p to segment a-b and the signed side ``orient * cross(b-a, p-a)``."""
+    ex, ey = bx - ax, by - ay
+    dx, dy = px - ax, py - ay
+    ee = ex * ex + ey * ey
+    pos = ee > 0
+    t = jnp.where(pos, (dx * ex + dy * ey) / jnp.where(pos, ee, 1.0), 0.0)
+    t = jnp.clip(t, 0.0, 1.0)
+    qx, qy = dx - t * ex, dy - t * ey
+    side = orient * (ex * dy - ey * dx)
+    return qx * qx + qy * qy, side
+
+
+def polygon_signed_dist2(px, py, win, orient):
+    """Signed squared distance (pixels) from (px, py) to a 4-corner polygon outline.
+
+    Negative inside (all edges see the point on the interior side), positive outside.
+    Broadcasts: ``win`` (..., 4, >=2), ``px, py`` and ``orient`` (...).
+    """
+    x, y = win[..., 0], win[..., 1]
+    xn, yn = jnp.roll(x, -1, axis=-1), jnp.roll(y, -1, axis=-1)
+    d2, side = _seg_dist2_inside(px[..., None], py[..., None], x, y, xn, yn, orient[..., None])
+    dmin = jnp.min(d2, axis=-1)
+    inside = jnp.all(side >= 0, axis=-1) & (orient != 0)
+    return jnp.where(inside, -dmin, dmin), inside
+
+
+def _soft_depth_plane(win):
+    x, y, z = win[..., 0], win[..., 1], win[..., 2]
+    x10, x20 = x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]
+    y10, y20 = y[:, 1] - y[:, 0], y[:, 2] - y[:, 0]
+    z10, z20 = z[:, 1] - z[:, 0], z[:, 2] - z[:, 0]
+    d = x10 * y20 - x20 * y10
+    d = jnp.where(d == 0, 1.0, d)
+    return dict(x0=x[:, 0], y0=y[:, 0], z0=z[:, 0], zx=(z10 * y20 - z20 * y10) / d, zy=(x10 * z20 - x20 * z10) / d)
+
+
+def _soft_tiles(prims, plane, tiles, cand, ntx, ts, K, r2_px):
+    """K nearest candidates (by window depth) within the blur radius, per tile pixel.
+
+    Layout (T, F, P) with the tile's pixels contiguous and every polygon edge unrolled
+    into its own arrays (structure of arrays: a trailing axis of 4 corners is an XLA:CPU
+    cliff, see PERF_NOTES.md).
+    """
+    T, F = cand.shape
+    valid = (cand >= 0) & prims["valid"][jnp.maximum(cand, 0)]
+    c = jnp.maximum(cand, 0)
+    i0 = ((tiles % ntx) * ts).astype(jnp.float32)
+    j0 = ((tiles // ntx) * ts).astype(jnp.float32)
+    p = jnp.arange(ts * ts, dtype=jnp.int32)
+    di = (p % ts).astype(jnp.float32) + 0.5
+    dj = (p // ts).astype(jnp.float32) + 0.5
+    win = prims["win"][c]  # (T,F,4,3)
+    orient = prims["orient"][c][..., None]  # (T,F,1)
+    # corner coordinates relative to the tile origin, (T,F,1) each
+    xs = [(win[:, :, k, 0] - i0[:, None])[..., None] for k in range(4)]
+    ys = [(win[:, :, k, 1] - j0[:, None])[..., None] for k in range(4)]
+    dmin = None
+    inside = valid[..., None]
+    for k in range(4):
+        ax, ay, bx, by = xs[k], ys[k], xs[(k + 1) % 4], ys[(k + 1) % 4]
+        ex, ey = bx - ax, by - ay
+        ee = ex * ex + ey * ey
+        inv = jnp.where(ee > 0, 1.0 / jnp.where(ee > 0, ee, 1.0), 0.0)
+        dx, dy = di - ax, dj - ay  # (T,F,P)
+        t = jnp.clip((dx * ex + dy * ey) * inv, 0.0, 1.0)
+        qx, qy = dx - t * ex, dy - t * ey
+        d2 = qx * qx + qy * qy
+        dmin = d2 if dmin is None else jnp.minimum(dmin, d2)
+        inside = inside & (orient * (ex * dy - ey * dx) >= 0)
+    pl = {k: v[c] for k, v in plane.items()}
+    zt = pl["z0"] + pl["zx"] * (i0[:, None] - pl["x0"]) + pl["zy"] * (j0[:, None] - pl["y0"])
+    z = zt[..., None] + pl["zx"][..., None] * di + pl["zy"][..., None] * dj
+    ok = valid[..., None] & (inside | (dmin < r2_px)) & (z >= 0) & (z <= 1)
+    key = jnp.where(ok, -z, -jnp.inf)  # (T,F,P)
+    key = jnp.swapaxes(key, 1, 2)  # (T,P,F) for top_k
+    if F < K:
+        key = jnp.concatenate([key, jnp.full((T, ts * ts, K - F), -jnp.inf, key.dtype)], axis=-1)
+        cand = jnp.concatenate([cand, jnp.full((T, K - F), -1, cand.dtype)], axis=-1)
+    vals, slot = jax.lax.top_k(key, K)  # (T,P,K)
+    ids = jnp.take_along_axis(cand[:, None, :], slot, axis=-1)
+    return jnp.where(vals > -jnp.inf, ids, -1)
+
+
+@functools.partial(jax.jit, static_argnums=(2, 3, 4, 5, 6, 7))
+def _count_soft(clip, triangles, width, height, blur_radius, cull, front_face, tile_size):
+    prims = soft_primitives(
+        jnp.asarray(clip, jnp.float32), triangles, width, height,
+        blur_radius=blur_radius, cull=cull, front_face=front_face,
+    )
+    ntx, nty = tile_grid(width, height, tile_size)
+    tx0, ty0, nx, ny, cnt = tile_ranges(prims["imin"], prims["imax"], prims["jmin"], prims["jmax"], prims["valid"], tile_size)
+    return tile_counts(tx0, ty0, nx, ny, ntx, nty), jnp.sum(cnt)
+
+
+def _resolve_blur(sigma, blur_radius):
+    if blur_radius is None:
+        if sigma is None:
+            raise ValueError("give sigma or blur_radius")
+        blur_radius = default_blur_radius(float(sigma))
+    blur_radius = float(blur_radius)
+    if not blur_radius >= 0:
+        raise ValueError(f"blur_radius must be >= 0, got {blur_radius}")
+    return blur_radius
+
+
+def plan_rasterize_soft(
+    clip, triangles, width, height, *, sigma=1e-4, blur_radius=None, cull=None, front_face="CCW",
+    tile_size: int = 8, margin: float = 1.0, min_faces_per_tile: int = 8,
+) -> RasterPlan:
+    """Measure a draw call for :func:`rasterize_soft` (boxes grown by the blur radius)."""
+    if is_traced(clip, triangles):
+        raise TypeError("plan_rasterize_soft needs concrete arrays; call it outside jax.jit")
+    cull = norm_enum(cull, CULL_MODES, "cull", allow_none=True)
+    front_face = norm_enum(front_face, FRONT_FACES, "front_face")
+    blur_radius = _resolve_blur(sigma, blur_radius)
+    counts, total = _count_soft(
+        jnp.asarray(clip, jnp.float32), jnp.asarray(triangles, jnp.int32), width, height,
+        blur_radius, cull, front_face, tile_size,
+    )
+    return plan_from_counts(
+        np.asarray(counts), int(total), 0, tile_size, min_faces_per_tile=min_faces_per_tile, margin=margin
+    )
+
+
+@functools.partial(jax.jit, static_argnums=(2, 3, 4, 5, 6, 7, 8))
+def _soft_kernel(clip, triangles, width, height, K, blur_radius, cull, front_face, plan: RasterPlan):
+    clip = jnp.asarray(clip)
+    if not jnp.issubdtype(clip.dtype, jnp.floating):
+        clip = clip.astype(jnp.float32)
+    ts = plan.tile_size
+    ntx, nty = tile_grid(width, height, ts)
+    ntiles = ntx * nty
+    ndc = _ndc_per_px(width, height)
+    r2_px = blur_radius / (ndc * ndc)
+    prims = soft_primitives(
+        jax.lax.stop_gradient(clip).astype(jnp.float32), triangles, width, height,
+        blur_radius=blur_radius, cull=cull, front_face=front_face,
+    )
+    tx0, ty0, nx, ny, cnt = tile_ranges(prims["imin"], prims["imax"], prims["jmin"], prims["jmax"], prims["valid"], ts)
+    counts = tile_counts(tx0, ty0, nx, ny, ntx, nty)
+    sorted_prim, total = make_pairs(tx0, ty0, nx, cnt, ntx, ntiles, plan.pair_capacity)
+    classes, excess, unassigned = gather_classes(counts, sorted_prim, plan.classes)
+    plane = _soft_depth_plane(prims["win"])
+    ids = jnp.full((ntiles, ts * ts, K), -1, jnp.int32)
+    for tiles, cand in classes:
+        ids = ids.at[tiles].set(_soft_tiles(prims, plane, tiles, cand, ntx, ts, K, r2_px))
+    face_id = tiles_to_image(ids, ntx, nty, ts, width, height)  # (H,W,K)
+    face_id = check_capacity(face_id, total, plan.pair_capacity, "pair_capacity", "plan_rasterize_soft")
+    face_id = check_capacity(face_id, excess, 0, "classes (faces_per_tile)", "plan_rasterize_soft")
+    face_id = check_capacity(face_id, unassigned, 0, "classes (n_tiles)", "plan_rasterize_soft")
+
+    # differentiable per (pixel, k) quantities of the selected faces (structure of arrays)
+    hit = face_id >= 0
+    f = jnp.maximum(face_id, 0)
+    corners = gather_corners(clip, triangles, f)
+    pwin, _, _ = near_polygons(clip[triangles], width, height)  # (M,4,3)
+    orient = jnp.sign(_poly_area2(jax.lax.stop_gradient(pwin)))[f]
+    px, py = pixel_centres(width, height)
+    px, py = px[..., None].astype(clip.dtype), py[..., None].astype(clip.dtype)
+    xs = [pwin[:, k, 0][f] - px for k in range(4)]
+    ys = [pwin[:, k, 1][f] - py for k in range(4)]
+    dmin, inside = None, orient != 0
+    for k in range(4):
+        ax, ay, bx, by = xs[k], ys[k], xs[(k + 1) % 4], ys[(k + 1) % 4]
+        ex, ey = bx - ax, by - ay
+        ee = ex * ex + ey * ey
+        pos = ee > 0
+        t = jnp.where(pos, -(ax * ex + ay * ey) / jnp.where(pos, ee, 1.0), 0.0)
+        t = jnp.clip(t, 0.0, 1.0)
+        qx, qy = -ax - t * ex, -ay - t * ey
+        d2 = qx * qx + qy * qy
+        dmin = d2 if dmin is None else jnp.minimum(dmin, d2)
+        inside = inside & (orient * (ex * -ay - ey * -ax) >= 0)
+    dist = jnp.where(inside, -dmin, dmin) * (ndc * ndc)
+    b, ok = bary_soa(corners, px, py, width, height)
+    bc = [jnp.maximum(bk, 0.0) for bk in b]
+    ssum = jnp.maximum(bc[0] + bc[1] + bc[2], 1e-5)
+    bc = [bk / ssum for bk in bc]
+    zw, wc = zw_soa(corners, bc)
+    neg = -jnp.ones_like(dist)
+    return SoftFragments(
+        face_id=face_id,
+        bary=jnp.where(hit[..., None], jnp.stack(bc, axis=-1), -1.0),
+        dist=jnp.where(hit, dist, neg),
+        zbuf=jnp.where(hit, wc, neg),
+        depth=jnp.where(hit & (wc > 0), zw, neg),
+        triangles=triangles,
+    )
+
+
+def rasterize_soft(
+    clip: Float[Array, "N 4"],
+    triangles: Int[Array, "M 3"],
+    width: int,
+    height: int,
+    *,
+    sigma: float = 1e-4,
+    blur_radius: float | None = None,
+    faces_per_pixel: int = 8,
+    cull=None,
+    front_face="CCW",
+    tile_size: int = 8,
+    plan: RasterPlan | None = None,
+) -> SoftFragments:
+    """The ``faces_per_pixel`` nearest faces within ``blur_radius`` of every pixel centre.
+
+    A face is a candidate at a pixel when the pixel centre is inside its (near-clipped)
+    window-space outline or its squared NDC distance to it is below ``blur_radius``
+    (default from ``sigma``, see :func:`default_blur_radius`), and its depth plane there is
+    within [0, 1].  Candidates are ordered by window depth, nearest first.  ``cull`` and
+    ``front_face`` as in :func:`~jaxlight.raster.rasterize`.  Static: sizes, K, blur
+    radius, plan.  See :class:`SoftFragments` for the outputs.
+    """
+    cull = norm_enum(cull, CULL_MODES, "cull", allow_none=True)
+    front_face = norm_enum(front_face, FRONT_FACES, "front_face")
+    blur_radius = _resolve_blur(sigma, blur_radius)
+    K = int(faces_per_pixel)
+    if K < 1:
+        raise ValueError(f"faces_per_pixel must be >= 1, got {faces_per_pixel}")
+    if plan is None:
+        if is_traced(clip, triangles):
+            raise TypeError(
+                "rasterize_soft under jax.jit needs plan=...: measure one outside jit with "
+                "jaxlight.raster.plan_rasterize_soft(...)"
+            )
+        plan = plan_rasterize_soft(
+            clip, triangles, width, height, blur_radius=blur_radius, cull=cull,
+            front_face=front_face, tile_size=tile_size,
+        )
+    return _soft_kernel(
+        jnp.asarray(clip), jnp.asarray(triangles, jnp.int32), int(width), int(height), K,
+        blur_radius, cull, front_face, plan,
+    )
+
+
+def blend_soft(
+    colors: Float[Array, "H W K C"],
+    fragments: SoftFragments,
+    sigma: float = 1e-4,
+    gamma: float = 1e-4,
+    background=0.0,
+    *,
+    znear: float = 1.0,
+    zfar: float = 100.0,
+    eps: float = 1e-10,
+) -> Float[Array, "H W C"]:
+    """PyTorch3D's ``softmax_rgb_blend`` for all C channels (numerically stable form).
+
+    With ``p_k = sigmoid(-d_k / sigma)`` (0 for empty entries),
+    ``z_k = (zfar - zbuf_k) / (zfar - znear)`` (0 for empty), ``m = max(max_k z_k, eps)``::
+
+        w_k   = p_k exp((z_k - m) / gamma)
+        delta = max(exp((eps - m) / gamma), eps)
+        out   = (sum_k w_k c_k + delta * background) / (sum_k w_k + delta)
+
+    Every exponent is <= 0, so gamma down to 1e-8 neither overflows nor yields NaN
+    gradients.  The coverage ``1 - prod_k (1 - p_k)`` (PyTorch3D's alpha) is
+    :func:`soft_coverage`.  As sigma, gamma -> 0 this tends to the hard image: the
+    nearest covering face's colour, background elsewhere.
+    """
+    mask = fragments.face_id >= 0
+    prob = jnp.where(mask, jax.nn.sigmoid(-fragments.dist / sigma), 0.0)
+    zinv = jnp.where(mask, (zfar - fragments.zbuf) / (zfar - znear), 0.0)
+    m = jnp.maximum(jnp.max(zinv, axis=-1, keepdims=True), eps)
+    wts = prob * jnp.exp((zinv - m) / gamma)
+    delta = jnp.maximum(jnp.exp((eps - m) / gamma), eps)
+    bg = jnp.broadcast_to(jnp.asarray(background, colors.dtype), colors.shape[-1:])
+    num = jnp.sum(wts[..., None] * jnp.where(mask[..., None], colors, 0.0), axis=-2) + delta * bg
+    return num / (jnp.sum(wts, axis=-1, keepdims=True) + delta)
+
+
+def soft_coverage(fragments: SoftFragments, sigma: float = 1e-4) -> Float[Array, "H W"]:
+    """``1 - prod_k (1 - sigmoid(-d_k / sigma))``: PyTorch3D's soft silhouette / alpha.
+
+    ``1 - sigmoid(-x) = sigmoid(x)`` is evaluated directly, so it stays accurate (and its
+    gradient finite) for tiny sigma.
+    """
+    mask = fragments.face_id >= 0
+    keep = jnp.where(mask, jax.nn.sigmoid(fragments.dist / sigma), 1.0)
+    return 1.0 - jnp.prod(keep, axis=-1)

@@ -1,0 +1,106 @@
+"""The command line, run in-process (``main(argv)``) so that it shares JAX's compile cache."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from jaxlight import shade_vertices
+from jaxlight.cli import main
+from jaxlight.scene import load_scene
+
+SCENE = {
+    "lighting": True,
+    "lights": [{"enabled": True, "position": [1, 1, 2, 0]}, {"enabled": True, "diffuse": [0, 0.5, 1, 1], "position": [0, -1, 1, 1]}],
+    "material": {"specular": [1, 1, 1, 1], "shininess": 16, "back": {"diffuse": [0.2, 0.9, 0.2, 1]}},
+    "light_model": {"two_side": True, "color_control": "SEPARATE_SPECULAR_COLOR"},
+    "modelview": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, -3], [0, 0, 0, 1]],
+    "mesh": {"primitive": {"type": "sphere", "segments": 6, "rings": 4}},
+}
+
+
+@pytest.fixture
+def scene_file(tmp_path):
+    path = tmp_path / "scene.json"
+    path.write_text(json.dumps(SCENE))
+    return path
+
+
+def test_shade_writes_what_shade_vertices_computes(tmp_path, scene_file, capsys):
+    out, back, sec = tmp_path / "c.npy", tmp_path / "b.npy", tmp_path / "s.npy"
+    assert main(["shade", str(scene_file), "-o", str(out), "--back", str(back), "--secondary", str(sec)]) == 0
+    err = capsys.readouterr().err
+    assert "first call (compile + run)" in err and "second call (run)" in err
+
+    s = load_scene(scene_file)
+    m = s.mesh
+    ref = shade_vertices(s.state, m.positions, m.normals, m.colors, modelview=s.camera.modelview)
+    for path, expected in ((out, ref.front), (back, ref.back), (sec, ref.front_secondary)):
+        got = np.load(path)
+        assert got.dtype == np.float32 and got.shape == (len(m.positions), 4)
+        np.testing.assert_array_equal(got, np.asarray(expected))
+    assert not np.array_equal(np.load(out), np.load(back))  # two-sided: the back differs
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.npy", "c.npy", "s.npy", "scene.json"]
+
+
+def test_x64_computes_in_float64_and_restores_the_setting(tmp_path, scene_file, capsys):
+    assert main(["shade", str(scene_file), "-o", str(tmp_path / "c.npy"), "--x64"]) == 0
+    assert "float64" in capsys.readouterr().err
+    assert not jax.config.jax_enable_x64
+    got = np.load(tmp_path / "c.npy")
+    assert got.dtype == np.float32
+    s = load_scene(scene_file)
+    ref = shade_vertices(s.state, s.mesh.positions, s.mesh.normals, modelview=s.camera.modelview).front
+    np.testing.assert_allclose(got, ref, atol=1e-5)
+
+
+def _assert_one_line_error(capsys, *fragments):
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("jaxlight: error: "), err
+    assert "Traceback" not in err[0]
+    for f in fragments:
+        assert f in err[0], err[0]
+
+
+@pytest.mark.parametrize(
+    "scene, extra, fragments",
+    [
+        ({**SCENE, "lights": [{"spot_cutoff": 95}]}, [], ["lights[0].spot_cutoff = 95", "allowed"]),
+        ({**SCENE, "light_model": {}}, ["--secondary", "SEC"], ["--secondary", "no separate specular"]),
+        ({**SCENE, "lighting": False}, ["--secondary", "SEC"], ["lighting is off"]),
+        (SCENE, ["--back", "OUT"], ["different files"]),
+        (SCENE, ["--bogus"], ["unrecognized arguments: --bogus"]),
+    ],
+)
+def test_bad_input_exits_2_and_writes_nothing(tmp_path, capsys, scene, extra, fragments):
+    path = tmp_path / "scene.json"
+    path.write_text(json.dumps(scene))
+    out = tmp_path / "c.npy"
+    extra = [str(out) if a == "OUT" else str(tmp_path / "sec.npy") if a == "SEC" else a for a in extra]
+    assert main(["shade", str(path), "-o", str(out)] + extra) == 2
+    _assert_one_line_error(capsys, *fragments)
+    assert [p.name for p in tmp_path.iterdir()] == ["scene.json"]
+
+
+def test_missing_scene_and_folder(tmp_path, scene_file, capsys):
+    assert main(["shade", str(tmp_path / "none.json"), "-o", str(tmp_path / "c.npy")]) == 2
+    _assert_one_line_error(capsys, "none.json")
+    assert main(["shade", str(scene_file), "-o", str(tmp_path / "no" / "c.npy")]) == 2
+    _assert_one_line_error(capsys, "does not exist")
+    assert main(["shade", str(scene_file)]) == 2
+    _assert_one_line_error(capsys, "-o/--output")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scene.json"]
+
+
+@pytest.mark.parametrize("command", ["render", "demo", "fit", "bench"])
+def test_placeholders(command, capsys):
+    assert main([command, "anything", "-o", "x"]) == 2
+    _assert_one_line_error(capsys, "not implemented yet")
+
+
+def test_help_and_no_command(capsys):
+    assert main(["--help"]) == 0
+    assert "shade" in capsys.readouterr().out
+    assert main([]) == 2
+    _assert_one_line_error(capsys)
