@@ -31,6 +31,13 @@ from .state import Light, LightingState, Material
 BLOCK_SIZE = 16384  # vertices per block of the scan: ~1 MB of intermediates per light
 
 
+def block_size_for(features: Features) -> int | None:
+    """Blocks pay off when each vertex is visited by several lights (the intermediates of
+    one light then stay in cache for the next); one light is a single streaming pass, which
+    XLA runs fastest unblocked and on both cores."""
+    return BLOCK_SIZE if len(features.lights) > 1 else None
+
+
 class Shaded(NamedTuple):
     """Per-vertex colours, each (N, 4). ``back`` is the colour a back-facing polygon uses
     (equal to ``front`` without two-sided lighting). The secondary colours hold the specular
@@ -219,12 +226,19 @@ def light_vertices(
             for name, n_face, face in faces:
                 with jax.named_scope(name):
                     diffuse, specular = face_terms(key, light, geo, n_face, face.material.shininess)
+                    terms = {}
                     if key.ambient:
-                        face.add("ambient", geo.att_spot, light.ambient)
+                        terms["ambient"] = geo.att_spot
                     if key.diffuse:
-                        face.add("diffuse", geo.att_spot * diffuse, light.diffuse)
+                        terms["diffuse"] = geo.att_spot * diffuse
                     if key.specular:
-                        face.add("specular", geo.att_spot * specular, light.specular)
+                        terms["specular"] = geo.att_spot * specular
+                    # The per-vertex weights are computed once, as (M,) vectors, before they
+                    # are broadcast into the (M, 4) colour sums; fused into the colour loop,
+                    # XLA:CPU would evaluate them once per channel.
+                    terms = jax.lax.optimization_barrier(terms)
+                    for prop, weight in terms.items():
+                        face.add(prop, weight, getattr(light, prop))
 
     a_cs = state.light_model.ambient
     front_c, front_s = front.colors(a_cs, features.clamp)
@@ -239,21 +253,22 @@ def _vec3(x: Array) -> Vec3:
     return (x[..., 0], x[..., 1], x[..., 2])
 
 
-def blocked(fn, n: int, arrays: tuple, block_size: int = BLOCK_SIZE):
-    """Apply ``fn(*blocks)`` to consecutive blocks of ``block_size`` rows of each (N, ...)
-    array in ``arrays`` (None entries pass through) with ``lax.scan``, and join the (rows, ...)
-    outputs back to N rows. N is padded with zeros to a whole number of blocks; the safe
-    functions keep the padding finite and it is cut off again."""
-    if n <= block_size:
-        return fn(*arrays)
+def blocked(fn, n: int, arrays: tuple, block_size: int | None = BLOCK_SIZE):
+    """Apply ``fn(*blocks)`` to consecutive blocks of ``block_size`` rows of each (N, k)
+    array in ``arrays`` (None entries pass through) with ``lax.scan``, and join the
+    (rows, ...) outputs back to N rows. Each block arrives as a tuple of its k columns, (rows,)
+    each: the scan slices contiguous memory and the kernel gets structure-of-arrays. N is
+    padded with zeros to a whole number of blocks; the safe functions keep the padding
+    finite and it is cut off again. ``block_size=None`` applies ``fn`` to all rows at once."""
+    if block_size is None or n <= block_size:
+        return fn(*(None if x is None else tuple(x[:, c] for c in range(x.shape[1])) for x in arrays))
     blocks = -(-n // block_size)
     pad = blocks * block_size - n
 
     def split(x):
         if x is None:
             return None
-        x = jnp.pad(x, [(0, pad)] + [(0, 0)] * (x.ndim - 1))
-        return x.reshape((blocks, block_size) + x.shape[1:])
+        return tuple(jnp.pad(x[:, c], (0, pad)).reshape(blocks, block_size) for c in range(x.shape[1]))
 
     def step(carry, xs):
         return carry, fn(*xs)
@@ -269,19 +284,23 @@ def shade(
     n: Float[Array, "N 3"],
     colors: Float[Array, "N 4"] | None = None,
     *,
-    block_size: int = BLOCK_SIZE,
+    block_size: int | None | str = "auto",
 ) -> Shaded:
     """Light eye-space vertices V with eye-space normals n (used as given: GL_NORMALIZE and
     GL_RESCALE_NORMAL belong to :mod:`jaxlight.transform`). ``colors`` are the per-vertex
     glColor values; None means ``state.current_color`` for every vertex. Pure and
-    traceable: jit it with ``features`` static (as :func:`jaxlight.shade_vertices` does)."""
+    traceable: jit it with ``features`` static (as :func:`jaxlight.shade_vertices` does).
+    ``block_size`` is the number of vertices per block of the scan ("auto":
+    :func:`block_size_for`; None: no blocks)."""
     if not features.needs_vertex_colors:
         colors = None
     elif colors is None:
         colors = jnp.broadcast_to(state.current_color, n.shape[:-1] + (4,)).astype(n.dtype)
 
     def block(V, n, colors):
-        return light_vertices(features, state, _vec3(V), _vec3(n), colors)
+        return light_vertices(features, state, V, n, None if colors is None else jnp.stack(colors, axis=-1))
 
+    if block_size == "auto":
+        block_size = block_size_for(features)
     front, back, front_s, back_s = blocked(block, n.shape[0], (V, n, colors), block_size)
     return Shaded(front, back, front_s, back_s)

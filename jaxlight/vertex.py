@@ -12,24 +12,28 @@ from jaxtyping import Array, Float
 
 from . import transform
 from .features import Features, features_of
-from .lighting import BLOCK_SIZE, Shaded, blocked, light_vertices
+from .lighting import Shaded, block_size_for, blocked, light_vertices
 from .state import LightingState
 
 
 @partial(jax.jit, static_argnums=0, static_argnames="block_size")
-def _shade_vertices(features: Features, state, modelview, positions, normals, colors, block_size=BLOCK_SIZE) -> Shaded:
+def _shade_vertices(features: Features, state, modelview, positions, normals, colors, block_size="auto") -> Shaded:
     if not features.needs_vertex_colors:
         colors = None
     elif colors is None:
         colors = jnp.broadcast_to(state.current_color, normals.shape[:-1] + (4,)).astype(normals.dtype)
 
     def block(positions, normals, colors):
+        positions, normals = jnp.stack(positions, -1), jnp.stack(normals, -1)
         V = transform.eye_positions(modelview, positions)
         n = transform.eye_normals(
             modelview, normals, normalize=state.normalize, rescale_normal=state.rescale_normal
         )
+        colors = None if colors is None else jnp.stack(colors, axis=-1)
         return light_vertices(features, state, _vec3(V), _vec3(n), colors)
 
+    if block_size == "auto":
+        block_size = block_size_for(features)
     return Shaded(*blocked(block, positions.shape[0], (positions, normals, colors), block_size))
 
 
