@@ -154,10 +154,103 @@ def _placeholder(name: str, help: str) -> Callable:
     return add
 
 
-# PLACEHOLDER render: `jaxlight render SCENE.json -o IMAGE.{npy,exr,png} [--mode hard|soft] [--srgb]`
-_add_render = _placeholder("render", "render a scene to an image")
-# PLACEHOLDER demo: `jaxlight demo`
-_add_demo = _placeholder("demo", "render a demonstration scene")
+def _add_soft_options(p) -> None:
+    g = p.add_argument_group("soft rasterizer (--mode soft), SoftRas / PyTorch3D conventions")
+    g.add_argument("--sigma", type=float, default=1e-4, help="edge sharpness (default 1e-4)")
+    g.add_argument("--gamma", type=float, default=1e-4, help="depth blending temperature (default 1e-4)")
+    g.add_argument("--faces-per-pixel", type=int, default=8, help="K candidate faces per pixel (default 8)")
+    g.add_argument("--blur-radius", type=float, default=None, help="default: derived from sigma")
+
+
+def _soft_settings(args):
+    from .render import SoftSettings
+
+    for name in ("sigma", "gamma"):
+        v = getattr(args, name)
+        if not (v > 0 and np.isfinite(v)):
+            raise CommandError(f"--{name} = {v}: allowed: a finite number > 0")
+    if args.faces_per_pixel < 1:
+        raise CommandError(f"--faces-per-pixel = {args.faces_per_pixel}: allowed: an integer >= 1")
+    return SoftSettings(sigma=args.sigma, gamma=args.gamma, faces_per_pixel=args.faces_per_pixel,
+                        blur_radius=args.blur_radius)
+
+
+def _render_to(scene, output: str, mode: str, soft, srgb: bool) -> str:
+    """Render ``scene`` to ``output`` atomically; return the timing line."""
+    import jax
+
+    from .io import WRITE_EXTENSIONS, write_image
+    from .render import rasterize_scene, render
+
+    ext = os.path.splitext(output)[1].lower()
+    if ext not in WRITE_EXTENSIONS:
+        raise CommandError(f"{output}: unknown image extension {ext!r}; allowed: {', '.join(WRITE_EXTENSIONS)}")
+    directory = os.path.dirname(os.path.abspath(output))
+    if not os.path.isdir(directory):
+        raise CommandError(f"{output}: the folder {directory!r} does not exist")
+    t0 = time.perf_counter()
+    image = jax.block_until_ready(render(scene, mode, soft))
+    t1 = time.perf_counter()
+    fragments = jax.block_until_ready(rasterize_scene(scene, mode, soft))
+    t2 = time.perf_counter()
+    image = jax.block_until_ready(render(scene, mode, soft, fragments=fragments))
+    t3 = time.perf_counter()
+    write_image(output, np.asarray(image, np.float32), srgb=srgb)
+    cam = scene.camera
+    return (f"{len(scene.mesh.triangles)} triangles at {cam.width}x{cam.height}, {mode} mode: "
+            f"first frame (compile + run) {t1 - t0:.2f} s; then rasterize {1e3 * (t2 - t1):.1f} ms "
+            f"+ shade and blend {1e3 * (t3 - t2):.1f} ms = {1e3 * (t3 - t1):.1f} ms per frame")
+
+
+def _add_render(sub) -> None:
+    p = sub.add_parser("render", help="render a scene to an image (.npy, .exr, .png)",
+                       description="Render the scene's framebuffer (H x W x 4, top row first): .npy and .exr "
+                       "float32 linear, .png quantised to 8 bits as glReadPixels gives it.")
+    p.add_argument("scene", metavar="SCENE.json")
+    p.add_argument("-o", "--output", metavar="IMAGE", required=True, help="IMAGE.npy, IMAGE.exr or IMAGE.png")
+    p.add_argument("--mode", choices=("hard", "soft"), default="hard", help="hard: OpenGL's rasterization; soft: SoftRas")
+    p.add_argument("--srgb", action="store_true", help="encode the PNG's linear values to sRGB")
+    _add_soft_options(p)
+    p.set_defaults(func=cmd_render)
+
+
+def cmd_render(args) -> int:
+    from .scene import SceneError, load_scene
+
+    soft = _soft_settings(args)
+    try:
+        scene = load_scene(args.scene)
+    except SceneError as e:
+        raise CommandError(f"{args.scene}: {e}") from None
+    line = _render_to(scene, args.output, args.mode, soft, args.srgb)
+    _info(f"render: wrote {args.output}: {line}")
+    return 0
+
+
+def _add_demo(sub) -> None:
+    p = sub.add_parser("demo", help="render the built-in demo scene to demo.png",
+                       description="Render the built-in scene (a directional light, an attenuated point light "
+                       "and a spot light on a shiny sphere over a floor) and write it as a PNG.")
+    p.add_argument("-o", "--output", default="demo.png", help="where to write it (default demo.png)")
+    p.add_argument("--size", type=int, nargs=2, default=(512, 384), metavar=("W", "H"))
+    p.add_argument("--mode", choices=("hard", "soft"), default="hard")
+    p.add_argument("--no-srgb", dest="srgb", action="store_false", help="write linear values (default: sRGB-encoded)")
+    _add_soft_options(p)
+    p.set_defaults(func=cmd_demo)
+
+
+def cmd_demo(args) -> int:
+    from .demo import demo_scene
+
+    w, h = args.size
+    if not (1 <= w <= 4096 and 1 <= h <= 4096):
+        raise CommandError(f"--size = {w} {h}: allowed: integers in [1, 4096]")
+    line = _render_to(demo_scene(w, h), args.output, args.mode, _soft_settings(args), args.srgb)
+    print(f"jaxlight demo: wrote {os.path.abspath(args.output)}")
+    print(f"jaxlight demo: {line}")
+    return 0
+
+
 # PLACEHOLDER fit: `jaxlight fit SCENE.json TARGET ...`
 _add_fit = _placeholder("fit", "fit lighting parameters to target images")
 # PLACEHOLDER bench: `jaxlight bench`

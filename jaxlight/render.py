@@ -1,0 +1,137 @@
+"""``render``: the composition of the pipeline's stages, nothing more.
+
+    transform -> shade (per-vertex lighting) -> rasterize -> interpolate (smooth/flat,
+    front/back by facing) -> colour sum (separate specular) -> blend -> (H, W, 4) image
+
+Each stage is a function of its own (:mod:`jaxlight.transform`, :mod:`jaxlight.lighting`,
+:mod:`jaxlight.raster`); :func:`render` only wires them together, and
+:func:`rasterize_scene` / :func:`shade_fragments` let a fit rasterize once and re-shade many
+times (visibility does not depend on materials or lights).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+from typing import Iterable, Literal
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from . import raster, transform
+from .features import Features, features_of
+from .lighting import Shaded
+from .scene import Camera, RenderSettings, Scene
+from .state import LightingState
+from .vertex import _shade_vertices
+
+
+@dataclasses.dataclass(frozen=True)
+class SoftSettings:
+    """The soft rasterizer's settings, in SoftRas / PyTorch3D's conventions.
+
+    ``sigma``: edge sharpness (squared NDC distance units); ``gamma``: depth-blending
+    temperature; ``faces_per_pixel``: K; ``blur_radius``: None derives it from sigma
+    (PyTorch3D's ``log(1/1e-4 - 1) * sigma``); ``znear``/``zfar``: the depth normalisation.
+    """
+
+    sigma: float = 1e-4
+    gamma: float = 1e-4
+    faces_per_pixel: int = 8
+    blur_radius: float | None = None
+    znear: float = 0.1
+    zfar: float = 100.0
+
+
+def facing(clip: Float[Array, "N 4"], triangles, front_face: str = "CCW"):
+    """Per face: is it front-facing in window space? The sign of det[(x, y, w)_i] is the
+    window-space winding for any w (homogeneous rasterization), so triangles that cross
+    w = 0 get the facing of their visible part."""
+    c = clip[triangles]  # (M, 3, 4)
+    m = jnp.stack([c[..., 0], c[..., 1], c[..., 3]], axis=-1)
+    ccw = jnp.linalg.det(m) > 0
+    return ccw if front_face == "CCW" else ~ccw
+
+
+def rasterize_scene(scene: Scene, mode: Literal["hard", "soft"] = "hard", soft: SoftSettings = SoftSettings(),
+                    *, positions=None, plan=None):
+    """Fragments of the scene's mesh under its camera (hard or soft)."""
+    cam, settings = scene.camera, scene.settings
+    P = scene.mesh.positions if positions is None else positions
+    clip = transform.clip_positions(cam.projection, cam.modelview, jnp.asarray(P, cam.modelview.dtype))
+    cull = settings.cull_face_mode if settings.cull_face else None
+    triangles = jnp.asarray(scene.mesh.triangles, jnp.int32)
+    if mode == "hard":
+        return raster.rasterize(clip, triangles, cam.width, cam.height, cull=cull, front_face=settings.front_face,
+                                depth_test=settings.depth_test, plan=plan)
+    if mode == "soft":
+        return raster.rasterize_soft(clip, triangles, cam.width, cam.height, sigma=soft.sigma,
+                                     blur_radius=soft.blur_radius, faces_per_pixel=soft.faces_per_pixel,
+                                     cull=cull, front_face=settings.front_face, plan=plan)
+    raise ValueError(f"mode = {mode!r} is not allowed; allowed: 'hard', 'soft'")
+
+
+def shade_fragments(shaded: Shaded, fragments, state: LightingState, settings: RenderSettings,
+                    *, front_facing=None):
+    """Per-pixel (or per-candidate) colours from per-vertex colours: interpolate smooth or
+    flat (provoking vertex), pick the back colour on back-facing fragments, add the secondary
+    colour after interpolation (separate specular), clamp when ``clamp_fragment_color``."""
+    flat = state.shade_model == "FLAT"
+    kw = dict(flat=flat, provoking=settings.provoking_vertex)
+
+    def colour(primary, secondary):
+        c = raster.interpolate(primary, fragments, **kw)
+        if secondary is not None:
+            c = c + raster.interpolate(secondary, fragments, **kw)
+            if state.clamp_vertex_color:  # GL 2.1 §3.9: the sum is clamped again
+                c = jnp.clip(c, 0, 1)
+        return c
+
+    front = colour(shaded.front, shaded.front_secondary)
+    if shaded.back is shaded.front and shaded.back_secondary is shaded.front_secondary:
+        c = front
+    else:
+        back = colour(shaded.back, shaded.back_secondary)
+        ff = fragments.front_facing if front_facing is None else front_facing
+        c = jnp.where(ff[..., None], front, back)
+    if settings.clamp_fragment_color:
+        c = jnp.clip(c, 0, 1)
+    return c
+
+
+@partial(jax.jit, static_argnames=("features", "mode", "soft"))
+def _render(features: Features, scene: Scene, fragments, mode: str, soft: SoftSettings):
+    cam, settings, m = scene.camera, scene.settings, scene.mesh
+    dtype = cam.modelview.dtype
+    P = jnp.asarray(m.positions, dtype)
+    N = jnp.asarray(m.normals, dtype)
+    C = None if m.colors is None else jnp.asarray(m.colors, dtype)
+    shaded = _shade_vertices(features, scene.state, cam.modelview, P, N, C)
+    background = jnp.asarray(settings.clear_color, dtype)
+    if mode == "hard":
+        c = shade_fragments(shaded, fragments, scene.state, settings)
+        return raster.blend(c, fragments, background=background)
+    clip = transform.clip_positions(cam.projection, cam.modelview, P)
+    triangles = jnp.asarray(m.triangles, jnp.int32)
+    ff = facing(clip, triangles, settings.front_face)[jnp.maximum(fragments.face_id, 0)]
+    c = shade_fragments(shaded, fragments, scene.state, settings, front_facing=ff)
+    return raster.blend_soft(c, fragments, sigma=soft.sigma, gamma=soft.gamma, background=background,
+                             znear=soft.znear, zfar=soft.zfar)
+
+
+def render(scene: Scene, mode: Literal["hard", "soft"] = "hard", soft: SoftSettings = SoftSettings(), *,
+           keep: Iterable[str] = (), features: Features | None = None, fragments=None):
+    """The framebuffer (H, W, 4), float32 (float64 under x64), linear, row 0 at the top.
+
+    ``mode="hard"`` is OpenGL's rasterization; ``"soft"`` the differentiable SoftRas blend
+    (``soft`` settings). Pass ``fragments`` (from :func:`rasterize_scene`) to reuse
+    visibility, ``features``/``keep`` as for :func:`jaxlight.shade_vertices`. Differentiable
+    with respect to every array in ``scene`` (through the fragments' barycentrics and, in
+    soft mode, the silhouettes).
+    """
+    if features is None:
+        features = features_of(scene.state, keep)
+    if fragments is None:
+        fragments = rasterize_scene(scene, mode, soft)
+    return _render(features, scene, fragments, mode, soft)
