@@ -93,7 +93,35 @@ def test_missing_scene_and_folder(tmp_path, scene_file, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["scene.json"]
 
 
-@pytest.mark.parametrize("command", ["render", "demo", "fit", "bench"])
+def test_render_writes_the_image_render_computes(tmp_path, scene_file, capsys):
+    from jaxlight.io import read_image
+    from jaxlight.render import render
+
+    small = dict(SCENE, viewport=[24, 16], projection=[[1.5, 0, 0, 0], [0, 1.5, 0, 0], [0, 0, -1.2, -2.2], [0, 0, -1, 0]])
+    path = tmp_path / "small.json"
+    path.write_text(json.dumps(small))
+    for ext in ("npy", "exr", "png"):
+        out = tmp_path / f"image.{ext}"
+        assert main(["render", str(path), "-o", str(out)]) == 0
+        assert "per frame" in capsys.readouterr().err
+        image = read_image(out)
+        assert image.shape == (16, 24, 4)
+    expected = np.asarray(render(load_scene(path)))
+    np.testing.assert_array_equal(np.load(tmp_path / "image.npy"), expected)
+    assert np.any(expected[..., :3] > 0.1)  # the sphere is there
+    png = read_image(tmp_path / "image.png")
+    np.testing.assert_allclose(png, np.round(np.clip(expected, 0, 1) * 255) / 255, atol=1e-6)
+
+
+def test_render_bad_extension_and_soft_options_fail_cleanly(tmp_path, scene_file, capsys):
+    assert main(["render", str(scene_file), "-o", str(tmp_path / "x.bmp")]) == 2
+    _assert_one_line_error(capsys, "allowed")
+    assert main(["render", str(scene_file), "-o", str(tmp_path / "x.png"), "--mode", "soft", "--sigma", "-1"]) == 2
+    _assert_one_line_error(capsys, "--sigma")
+    assert not list(tmp_path.glob("x.*"))
+
+
+@pytest.mark.parametrize("command", ["fit", "bench"])
 def test_placeholders(command, capsys):
     assert main([command, "anything", "-o", "x"]) == 2
     _assert_one_line_error(capsys, "not implemented yet")
