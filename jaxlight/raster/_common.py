@@ -27,11 +27,12 @@ def is_traced(*xs) -> bool:
     return any(isinstance(x, jax.core.Tracer) for x in xs)
 
 
-def check_capacity(x, needed, capacity, field, planner):
+def check_capacity(x, needed, capacity, field, planner, what=None):
     """Raise at run time (also under jit) when ``needed > capacity``; never drop silently."""
+    what = what or f"capacity {capacity}"
     msg = (
         f"jaxlight.raster: RasterPlan.{field} is too small for this geometry "
-        f"(capacity {capacity}); measure a new plan with jaxlight.raster.{planner}(...) "
+        f"({what}); measure a new plan with jaxlight.raster.{planner}(...) "
         f"(pass margin > 1 for geometry that moves) or raise {field}"
     )
     return eqx.error_if(x, needed > capacity, msg)
@@ -119,3 +120,15 @@ def zw_soa(corners, b):
     wc = sum(bk * c[3] for bk, c in zip(b, corners))
     ok = wc != 0
     return jnp.where(ok, (zc / jnp.where(ok, wc, 1.0) + 1.0) * 0.5, 1.0), wc
+
+
+def face_flags(cull, front_face):
+    """Culling / winding as traced booleans, so toggling them never recompiles.
+
+    ``cull`` and ``front_face`` are normalised enum strings (or None for no culling).
+    """
+    return dict(
+        cull_front=jnp.asarray(cull in ("FRONT", "FRONT_AND_BACK")),
+        cull_back=jnp.asarray(cull in ("BACK", "FRONT_AND_BACK")),
+        ccw_front=jnp.asarray(front_face == "CCW"),
+    )

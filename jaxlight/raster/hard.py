@@ -12,6 +12,7 @@ from jaxtyping import Array, Float, Int
 from ._common import (
     bary_soa,
     check_capacity,
+    face_flags,
     gather_corners,
     zw_soa,
     depth_from_bary,
@@ -57,11 +58,9 @@ def _count_clipped(clip, triangles):
     return jnp.sum(((u != 0) & (i == 0)).astype(jnp.int32))
 
 
-@functools.partial(jax.jit, static_argnums=(2, 3, 4, 5, 6, 7))
-def _count_tiles(clip, triangles, width, height, cull, front_face, tile_size, clip_capacity):
-    prims = hard_primitives(
-        clip, triangles, width, height, clip_capacity=clip_capacity, cull=cull, front_face=front_face
-    )
+@functools.partial(jax.jit, static_argnums=(2, 3, 5, 6))
+def _count_tiles(clip, triangles, width, height, flags, tile_size, clip_capacity):
+    prims = hard_primitives(clip, triangles, width, height, clip_capacity=clip_capacity, face_flags=flags)
     ntx, nty = tile_grid(width, height, tile_size)
     tx0, ty0, nx, ny, cnt = tile_ranges(
         prims["imin"], prims["imax"], prims["jmin"], prims["jmax"], prims["valid"], tile_size
@@ -99,7 +98,8 @@ def plan_rasterize(
     _check_inputs(clip, triangles, width, height)
     n_clip = int(_count_clipped(clip, triangles))
     ccap = 0 if n_clip == 0 else 1 << max(0, int(np.ceil(n_clip * margin)) - 1).bit_length()
-    counts, total, _ = _count_tiles(clip, triangles, width, height, cull, front_face, tile_size, ccap)
+    flags = face_flags(cull, front_face)
+    counts, total, _ = _count_tiles(clip, triangles, width, height, flags, tile_size, ccap)
     return plan_from_counts(
         np.asarray(counts), int(total), n_clip, tile_size,
         min_faces_per_tile=min_faces_per_tile, margin=margin,
@@ -148,8 +148,8 @@ def _hard_tiles(prims, edges, plane, tiles, cand, ntx, ts, depth_test):
     return jnp.where(hit, win, -1)
 
 
-@functools.partial(jax.jit, static_argnums=(2, 3, 4, 5, 6, 7))
-def _rasterize_kernel(clip, triangles, width, height, cull, front_face, depth_test, plan: RasterPlan):
+@functools.partial(jax.jit, static_argnums=(2, 3, 5, 6))
+def _rasterize_kernel(clip, triangles, width, height, flags, depth_test, plan: RasterPlan):
     clip = _float_array(clip)  # the differentiable path keeps the caller's precision
     triangles = jnp.asarray(triangles, jnp.int32)
     ts = plan.tile_size
@@ -157,7 +157,7 @@ def _rasterize_kernel(clip, triangles, width, height, cull, front_face, depth_te
     ntiles = ntx * nty
     prims = hard_primitives(
         jax.lax.stop_gradient(clip).astype(jnp.float32), triangles, width, height,
-        clip_capacity=plan.clip_capacity, cull=cull, front_face=front_face,
+        clip_capacity=plan.clip_capacity, face_flags=flags,
     )
     tx0, ty0, nx, ny, cnt = tile_ranges(
         prims["imin"], prims["imax"], prims["jmin"], prims["jmax"], prims["valid"], ts
@@ -175,8 +175,8 @@ def _rasterize_kernel(clip, triangles, width, height, cull, front_face, depth_te
     prim_img = tiles_to_image(winner, ntx, nty, ts, width, height)
 
     prim_img = check_capacity(prim_img, total, plan.pair_capacity, "pair_capacity", "plan_rasterize")
-    prim_img = check_capacity(prim_img, excess, 0, "classes (faces_per_tile)", "plan_rasterize")
-    prim_img = check_capacity(prim_img, unassigned, 0, "classes (n_tiles)", "plan_rasterize")
+    prim_img = check_capacity(prim_img, excess, 0, "classes", "plan_rasterize", "a tile has more candidate primitives than its class's faces_per_tile")
+    prim_img = check_capacity(prim_img, unassigned, 0, "classes", "plan_rasterize", "more non-empty tiles than the classes' n_tiles add up to")
     prim_img = check_capacity(prim_img, prims["n_clipped"], plan.clip_capacity, "clip_capacity", "plan_rasterize")
 
     hit = prim_img >= 0
@@ -238,4 +238,5 @@ def rasterize(
     clip = jnp.asarray(clip)
     triangles = jnp.asarray(triangles, jnp.int32)
     _check_inputs(clip, triangles, width, height)
-    return _rasterize_kernel(clip, triangles, int(width), int(height), cull, front_face, bool(depth_test), plan)
+    flags = face_flags(cull, front_face)
+    return _rasterize_kernel(clip, triangles, int(width), int(height), flags, bool(depth_test), plan)

@@ -78,6 +78,17 @@ def window_clipped(p: Float[Array, "... 4"], width: int, height: int) -> Float[A
     return jnp.stack([xw, yw, zw], axis=-1)
 
 
+_PLANES = jnp.array(
+    [[-1, 0, 0, 1], [1, 0, 0, 1], [0, -1, 0, 1], [0, 1, 0, 1], [0, 0, 1, 1], [0, 0, -1, 1]], jnp.float32
+)
+
+
+def _dot_plane(p, plane):
+    # Mesa's dot4 in its order; with coefficients in {-1, 0, 1} every product and all but
+    # one add are exact, so this equals the single rounded add of plane_distances.
+    return ((p[..., 0] * plane[0] + p[..., 1] * plane[1]) + p[..., 2] * plane[2]) + p[..., 3] * plane[3]
+
+
 def _clip_one_plane(pos, win, n, plane, active, width, height):
     """One Sutherland-Hodgman pass of ``do_clip_tri`` over a batch of polygons.
 
@@ -88,7 +99,7 @@ def _clip_one_plane(pos, win, n, plane, active, width, height):
     k = jnp.arange(S)
     nn = jnp.maximum(n, 1)[:, None]
     nxt = (k[None, :] + 1) % nn  # (C,S)
-    dp = plane_distances(pos)[..., plane]  # (C,S)
+    dp = _dot_plane(pos, plane)  # (C,S)
     vp, wp = pos, win
     v = jnp.take_along_axis(pos, nxt[..., None], axis=1)
     dpn = jnp.take_along_axis(dp, nxt, axis=1)
@@ -114,7 +125,7 @@ def _clip_one_plane(pos, win, n, plane, active, width, height):
     rows = jnp.broadcast_to(jnp.arange(C)[:, None], slot.shape)
     out_p = jnp.zeros_like(pos).at[rows, slot].set(cand_p, mode="drop")
     out_w = jnp.zeros_like(win).at[rows, slot].set(cand_w, mode="drop")
-    out_n = jnp.minimum(jnp.sum(emit, axis=1), S)
+    out_n = jnp.minimum(jnp.sum(emit, axis=1), S).astype(n.dtype)
     bad = jnp.any(live & ~jnp.isfinite(dp), axis=1)  # Mesa discards NaN/inf distances
     out_n = jnp.where(bad, 0, out_n)
     go = active & (n >= 3)
@@ -128,16 +139,22 @@ def _clip_one_plane(pos, win, n, plane, active, width, height):
 def clip_polygons(corners, corner_win, mask, width, height):
     """Clip triangles (C,3,4) against the frustum planes in ``mask`` (C,), Mesa's way.
 
-    Returns window coordinates of the polygon vertices (C, N_SLOTS, 3) and their count.
+    Planes are taken in bit order (a ``lax.scan``, to keep compile times short).  Returns
+    window coordinates of the polygon vertices (C, N_SLOTS, 3) and their count.
     """
     C = corners.shape[0]
     pad = N_SLOTS - 3
     pos = jnp.concatenate([corners, jnp.zeros((C, pad, 4), corners.dtype)], axis=1)
     win = jnp.concatenate([corner_win, jnp.zeros((C, pad, 3), corner_win.dtype)], axis=1)
     n = jnp.full((C,), 3, jnp.int32)
-    for plane in range(6):
-        active = ((mask >> plane) & 1) == 1
-        pos, win, n = _clip_one_plane(pos, win, n, plane, active, width, height)
+
+    def step(carry, xs):
+        pos, win, n = carry
+        plane, i = xs
+        active = ((mask >> i) & 1) == 1
+        return _clip_one_plane(pos, win, n, plane, active, width, height), None
+
+    (pos, win, n), _ = jax.lax.scan(step, (pos, win, n), (_PLANES, jnp.arange(6, dtype=jnp.int32)))
     return win, n
 
 
@@ -180,8 +197,7 @@ def hard_primitives(
     height: int,
     *,
     clip_capacity: int,
-    cull: str | None,
-    front_face: str,
+    face_flags: dict,
 ):
     """Build the drawable primitives of a draw call.
 
@@ -234,14 +250,9 @@ def hard_primitives(
     Y = snap(win[..., 1])
     sgn = _sign_det2(X[:, 1] - X[:, 0], Y[:, 2] - Y[:, 0], X[:, 2] - X[:, 0], Y[:, 1] - Y[:, 0])
     ccw = sgn > 0
-    front = ccw if front_face == "CCW" else ~ccw
+    front = ccw == face_flags["ccw_front"]
     valid = valid & (sgn != 0)
-    if cull == "FRONT":
-        valid = valid & ~front
-    elif cull == "BACK":
-        valid = valid & front
-    elif cull == "FRONT_AND_BACK":
-        valid = valid & False
+    valid = valid & ~(face_flags["cull_front"] & front) & ~(face_flags["cull_back"] & ~front)
     # CCW order: swap corners 1 and 2 of clockwise primitives
     perm = jnp.where(ccw[:, None], jnp.array([0, 1, 2]), jnp.array([0, 2, 1]))
     X = jnp.take_along_axis(X, perm, axis=1)

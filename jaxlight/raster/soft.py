@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from ._common import bary_soa, check_capacity, gather_corners, homogeneous_bary, zw_soa, is_traced, norm_enum, pixel_centres, tiles_to_image
+from ._common import bary_soa, check_capacity, face_flags, gather_corners, homogeneous_bary, zw_soa, is_traced, norm_enum, pixel_centres, tiles_to_image
 from .binning import gather_classes, make_pairs, plan_from_counts, tile_counts, tile_grid, tile_ranges
 from .fragments import RasterPlan, SoftFragments
 
@@ -87,21 +87,16 @@ def _poly_area2(win):
     return jnp.sum(x * jnp.roll(y, -1, axis=-1) - jnp.roll(x, -1, axis=-1) * y, axis=-1)
 
 
-def soft_primitives(clip, triangles, width, height, *, blur_radius, cull, front_face):
+def soft_primitives(clip, triangles, width, height, *, blur_radius, face_flags):
     corners = clip[triangles]
     win, n, valid = near_polygons(corners, width, height)
     area2 = _poly_area2(win)
     orient = jnp.sign(area2)
     valid = valid & (area2 != 0)
     ccw = area2 > 0
-    front = ccw if front_face == "CCW" else ~ccw
-    if cull == "FRONT":
-        valid = valid & ~front
-    elif cull == "BACK":
-        valid = valid & front
-    elif cull == "FRONT_AND_BACK":
-        valid = valid & False
-    r = math.sqrt(blur_radius) / _ndc_per_px(width, height)  # blur radius in pixels
+    front = ccw == face_flags["ccw_front"]
+    valid = valid & ~(face_flags["cull_front"] & front) & ~(face_flags["cull_back"] & ~front)
+    r = jnp.sqrt(blur_radius) / _ndc_per_px(width, height)  # blur radius in pixels
     x, y = win[..., 0], win[..., 1]
     imin = jnp.ceil(jnp.min(x, axis=1) - r - 0.5)
     imax = jnp.floor(jnp.max(x, axis=1) + r - 0.5)
@@ -202,11 +197,10 @@ def _soft_tiles(prims, plane, tiles, cand, ntx, ts, K, r2_px):
     return jnp.where(vals > -jnp.inf, ids, -1)
 
 
-@functools.partial(jax.jit, static_argnums=(2, 3, 4, 5, 6, 7))
-def _count_soft(clip, triangles, width, height, blur_radius, cull, front_face, tile_size):
+@functools.partial(jax.jit, static_argnums=(2, 3, 6))
+def _count_soft(clip, triangles, width, height, blur_radius, flags, tile_size):
     prims = soft_primitives(
-        jnp.asarray(clip, jnp.float32), triangles, width, height,
-        blur_radius=blur_radius, cull=cull, front_face=front_face,
+        jnp.asarray(clip, jnp.float32), triangles, width, height, blur_radius=blur_radius, face_flags=flags
     )
     ntx, nty = tile_grid(width, height, tile_size)
     tx0, ty0, nx, ny, cnt = tile_ranges(prims["imin"], prims["imax"], prims["jmin"], prims["jmax"], prims["valid"], tile_size)
@@ -214,13 +208,15 @@ def _count_soft(clip, triangles, width, height, blur_radius, cull, front_face, t
 
 
 def _resolve_blur(sigma, blur_radius):
+    """The blur radius (a traced value is fine: it never changes a static shape)."""
     if blur_radius is None:
         if sigma is None:
             raise ValueError("give sigma or blur_radius")
-        blur_radius = default_blur_radius(float(sigma))
-    blur_radius = float(blur_radius)
-    if not blur_radius >= 0:
-        raise ValueError(f"blur_radius must be >= 0, got {blur_radius}")
+        blur_radius = math.log(1.0 / 1e-4 - 1.0) * sigma
+    if not is_traced(blur_radius):
+        blur_radius = float(blur_radius)
+        if not blur_radius >= 0:
+            raise ValueError(f"blur_radius must be >= 0, got {blur_radius}")
     return blur_radius
 
 
@@ -236,15 +232,15 @@ def plan_rasterize_soft(
     blur_radius = _resolve_blur(sigma, blur_radius)
     counts, total = _count_soft(
         jnp.asarray(clip, jnp.float32), jnp.asarray(triangles, jnp.int32), width, height,
-        blur_radius, cull, front_face, tile_size,
+        jnp.asarray(blur_radius, jnp.float32), face_flags(cull, front_face), tile_size,
     )
     return plan_from_counts(
         np.asarray(counts), int(total), 0, tile_size, min_faces_per_tile=min_faces_per_tile, margin=margin
     )
 
 
-@functools.partial(jax.jit, static_argnums=(2, 3, 4, 5, 6, 7, 8))
-def _soft_kernel(clip, triangles, width, height, K, blur_radius, cull, front_face, plan: RasterPlan):
+@functools.partial(jax.jit, static_argnums=(2, 3, 4, 7))
+def _soft_kernel(clip, triangles, width, height, K, blur_radius, flags, plan: RasterPlan):
     clip = jnp.asarray(clip)
     if not jnp.issubdtype(clip.dtype, jnp.floating):
         clip = clip.astype(jnp.float32)
@@ -255,7 +251,7 @@ def _soft_kernel(clip, triangles, width, height, K, blur_radius, cull, front_fac
     r2_px = blur_radius / (ndc * ndc)
     prims = soft_primitives(
         jax.lax.stop_gradient(clip).astype(jnp.float32), triangles, width, height,
-        blur_radius=blur_radius, cull=cull, front_face=front_face,
+        blur_radius=blur_radius, face_flags=flags,
     )
     tx0, ty0, nx, ny, cnt = tile_ranges(prims["imin"], prims["imax"], prims["jmin"], prims["jmax"], prims["valid"], ts)
     counts = tile_counts(tx0, ty0, nx, ny, ntx, nty)
@@ -267,19 +263,22 @@ def _soft_kernel(clip, triangles, width, height, K, blur_radius, cull, front_fac
         ids = ids.at[tiles].set(_soft_tiles(prims, plane, tiles, cand, ntx, ts, K, r2_px))
     face_id = tiles_to_image(ids, ntx, nty, ts, width, height)  # (H,W,K)
     face_id = check_capacity(face_id, total, plan.pair_capacity, "pair_capacity", "plan_rasterize_soft")
-    face_id = check_capacity(face_id, excess, 0, "classes (faces_per_tile)", "plan_rasterize_soft")
-    face_id = check_capacity(face_id, unassigned, 0, "classes (n_tiles)", "plan_rasterize_soft")
+    face_id = check_capacity(face_id, excess, 0, "classes", "plan_rasterize_soft", "a tile has more candidate faces than its class's faces_per_tile")
+    face_id = check_capacity(face_id, unassigned, 0, "classes", "plan_rasterize_soft", "more non-empty tiles than the classes' n_tiles add up to")
 
     # differentiable per (pixel, k) quantities of the selected faces (structure of arrays)
     hit = face_id >= 0
     f = jnp.maximum(face_id, 0)
-    corners = gather_corners(clip, triangles, f)
     pwin, _, _ = near_polygons(clip[triangles], width, height)  # (M,4,3)
     orient = jnp.sign(_poly_area2(jax.lax.stop_gradient(pwin)))[f]
+    # one packed (M, 20) table, one row gather (one row scatter-add in the backward pass)
+    table = jnp.concatenate([clip[triangles].reshape(-1, 12), pwin[..., :2].reshape(-1, 8)], axis=1)
+    rows = table[f]  # (H,W,K,20)
+    corners = [tuple(rows[..., 4 * k + c] for c in range(4)) for k in range(3)]
     px, py = pixel_centres(width, height)
     px, py = px[..., None].astype(clip.dtype), py[..., None].astype(clip.dtype)
-    xs = [pwin[:, k, 0][f] - px for k in range(4)]
-    ys = [pwin[:, k, 1][f] - py for k in range(4)]
+    xs = [rows[..., 12 + 2 * k] - px for k in range(4)]
+    ys = [rows[..., 13 + 2 * k] - py for k in range(4)]
     dmin, inside = None, orient != 0
     for k in range(4):
         ax, ay, bx, by = xs[k], ys[k], xs[(k + 1) % 4], ys[(k + 1) % 4]
@@ -339,7 +338,7 @@ def rasterize_soft(
     if K < 1:
         raise ValueError(f"faces_per_pixel must be >= 1, got {faces_per_pixel}")
     if plan is None:
-        if is_traced(clip, triangles):
+        if is_traced(clip, triangles, blur_radius):
             raise TypeError(
                 "rasterize_soft under jax.jit needs plan=...: measure one outside jit with "
                 "jaxlight.raster.plan_rasterize_soft(...)"
@@ -350,7 +349,7 @@ def rasterize_soft(
         )
     return _soft_kernel(
         jnp.asarray(clip), jnp.asarray(triangles, jnp.int32), int(width), int(height), K,
-        blur_radius, cull, front_face, plan,
+        jnp.asarray(blur_radius, jnp.float32), face_flags(cull, front_face), plan,
     )
 
 

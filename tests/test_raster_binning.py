@@ -1,0 +1,95 @@
+"""Binning: equal to the dense evaluation, and overflow never drops a face."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+import jax.numpy as jnp
+
+from jaxlight.raster import RasterPlan, plan_rasterize, plan_rasterize_soft, rasterize, rasterize_soft
+from jaxlight.raster.binning import plan_from_counts
+
+from .test_raster import pad_scene, random_scene, ref_rasterize
+
+W = H = 32
+
+
+def _scene(seed=11, kind="viewport"):
+    return pad_scene(*random_scene(np.random.default_rng(seed), kind, W, H, M=40))
+
+
+def test_binned_hard_equals_dense():
+    clip, tris = _scene()
+    dense = RasterPlan(tile_size=32, pair_capacity=512, clip_capacity=64, classes=((512, 1),))
+    ref = rasterize(clip, tris, W, H, plan=dense)
+    for ts in (8,):
+        fr = rasterize(clip, tris, W, H, plan=plan_rasterize(clip, tris, W, H, tile_size=ts))
+        np.testing.assert_array_equal(np.asarray(fr.face_id), np.asarray(ref.face_id))
+        np.testing.assert_array_equal(np.asarray(fr.bary), np.asarray(ref.bary))
+        np.testing.assert_array_equal(np.asarray(fr.front_facing), np.asarray(ref.front_facing))
+
+
+def test_binned_soft_equals_dense():
+    clip, tris = _scene(12, "inside")
+    kw = dict(sigma=1e-4, faces_per_pixel=6)
+    dense = RasterPlan(tile_size=32, pair_capacity=64, clip_capacity=0, classes=((64, 1),))
+    ref = rasterize_soft(clip, tris, W, H, plan=dense, **kw)
+    fr = rasterize_soft(clip, tris, W, H, plan=plan_rasterize_soft(clip, tris, W, H, sigma=1e-4, tile_size=8), **kw)
+    for a, b in zip((fr.face_id, fr.dist, fr.bary), (ref.face_id, ref.dist, ref.bary)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_overflow_raises_and_names_the_setting():
+    clip, tris = _scene()
+    good = plan_rasterize(clip, tris, W, H)
+    assert good.clip_capacity > 0
+    small = [
+        ("pair_capacity", RasterPlan(8, good.pair_capacity // 4, good.clip_capacity, good.classes)),
+        ("classes", RasterPlan(8, good.pair_capacity, good.clip_capacity, ((2, good.tiles_capacity),))),
+        ("clip_capacity", RasterPlan(8, good.pair_capacity, 1, good.classes)),
+    ]
+    for field, plan in small:
+        with pytest.raises(Exception, match=field):
+            rasterize(clip, tris, W, H, plan=plan).face_id.block_until_ready()
+
+
+def test_crowded_tile_grows_the_plan():
+    """200 triangles stacked over one tile: the measured plan grows, nothing is dropped."""
+    rng = np.random.default_rng(3)
+    M = 180
+    pts = rng.uniform(10, 14, (M, 1, 2)) + rng.uniform(-2, 2, (M, 3, 2))
+    xy = pts.reshape(-1, 2) / [W, H] * 2 - 1
+    z = np.repeat(np.linspace(-0.9, 0.9, M), 3)[:, None]  # the last face is the farthest
+    clip = np.concatenate([xy, z, np.ones((3 * M, 1))], 1).astype(np.float32)
+    tris = np.arange(3 * M, dtype=np.int32).reshape(M, 3)[::-1].copy()  # nearest submitted last
+    plan = plan_rasterize(clip, tris, W, H)
+    assert plan.max_faces_per_tile >= 128
+    fr = rasterize(clip, tris, W, H, plan=plan)
+    np.testing.assert_array_equal(np.asarray(fr.face_id), ref_rasterize(clip, tris, W, H)["face_id"])
+    grown = plan.union(RasterPlan(8, 1, 0, ((8, 3),)))
+    assert grown.pair_capacity == plan.pair_capacity and grown.max_faces_per_tile == plan.max_faces_per_tile
+
+
+def _assign_ok(counts, plan):
+    order = np.sort(counts)[::-1]
+    r = 0
+    for f, t in plan.classes:
+        if np.any(order[r : r + t] > f):
+            return False
+        r += t
+    return not np.any(order[r:] > 0)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.integers(0, 300), min_size=1, max_size=64), st.floats(1.0, 2.0))
+def test_plan_from_counts_always_fits(counts, margin):
+    counts = np.array(counts)
+    plan = plan_from_counts(counts, int(counts.sum()), 0, 8, margin=margin)
+    assert _assign_ok(counts, plan)
+    assert plan.pair_capacity >= counts.sum() and plan.tiles_capacity <= len(counts)
+    # the union of two sufficient plans is sufficient for both
+    other = plan_from_counts(counts[::-1] // 2, int(counts.sum()) // 2, 3, 8)
+    u = plan.union(other)
+    assert _assign_ok(counts, u) and u.clip_capacity >= 3
