@@ -270,8 +270,12 @@ def blocked(fn, n: int, arrays: tuple, block_size: int | None = BLOCK_SIZE):
             return None
         return tuple(jnp.pad(x[:, c], (0, pad)).reshape(blocks, block_size) for c in range(x.shape[1]))
 
+    # Rematerialise each block in the backward pass instead of storing every intermediate of
+    # every block: the residuals would stream through memory (measured 2x slower backward).
+    block_fn = jax.checkpoint(fn)
+
     def step(carry, xs):
-        return carry, fn(*xs)
+        return carry, block_fn(*xs)
 
     _, out = jax.lax.scan(step, None, tuple(split(x) for x in arrays))
     return jax.tree_util.tree_map(lambda y: y.reshape((blocks * block_size,) + y.shape[2:])[:n], out)
