@@ -54,14 +54,33 @@ def facing(clip: Float[Array, "N 4"], triangles, front_face: str = "CCW"):
     return ccw if front_face == "CCW" else ~ccw
 
 
-def rasterize_scene(scene: Scene, mode: Literal["hard", "soft"] = "hard", soft: SoftSettings = SoftSettings(),
-                    *, positions=None, plan=None):
-    """Fragments of the scene's mesh under its camera (hard or soft)."""
+def _clip_and_cull(scene: Scene):
     cam, settings = scene.camera, scene.settings
-    P = scene.mesh.positions if positions is None else positions
-    clip = transform.clip_positions(cam.projection, cam.modelview, jnp.asarray(P, cam.modelview.dtype))
+    clip = transform.clip_positions(cam.projection, cam.modelview, jnp.asarray(scene.mesh.positions, cam.modelview.dtype))
     cull = settings.cull_face_mode if settings.cull_face else None
-    triangles = jnp.asarray(scene.mesh.triangles, jnp.int32)
+    return clip, jnp.asarray(scene.mesh.triangles, jnp.int32), cull
+
+
+def plan_scene(scene: Scene, mode: Literal["hard", "soft"] = "hard", soft: SoftSettings = SoftSettings(),
+               *, margin: float = 1.0):
+    """The rasterizer's static capacities for this scene (call outside ``jit``/``grad``,
+    with ``margin > 1`` when the geometry will move, e.g. while fitting positions)."""
+    clip, triangles, cull = _clip_and_cull(scene)
+    cam, settings = scene.camera, scene.settings
+    if mode == "hard":
+        return raster.plan_rasterize(clip, triangles, cam.width, cam.height, cull=cull,
+                                     front_face=settings.front_face, margin=margin)
+    return raster.plan_rasterize_soft(clip, triangles, cam.width, cam.height, sigma=soft.sigma,
+                                      blur_radius=soft.blur_radius, cull=cull, front_face=settings.front_face,
+                                      margin=margin)
+
+
+def rasterize_scene(scene: Scene, mode: Literal["hard", "soft"] = "hard", soft: SoftSettings = SoftSettings(),
+                    *, plan=None):
+    """Fragments of the scene's mesh under its camera (hard or soft). Inside ``jit`` or
+    ``grad`` pass a ``plan`` (:func:`plan_scene`)."""
+    cam, settings = scene.camera, scene.settings
+    clip, triangles, cull = _clip_and_cull(scene)
     if mode == "hard":
         return raster.rasterize(clip, triangles, cam.width, cam.height, cull=cull, front_face=settings.front_face,
                                 depth_test=settings.depth_test, plan=plan)
@@ -121,17 +140,18 @@ def _render(features: Features, scene: Scene, fragments, mode: str, soft: SoftSe
 
 
 def render(scene: Scene, mode: Literal["hard", "soft"] = "hard", soft: SoftSettings = SoftSettings(), *,
-           keep: Iterable[str] = (), features: Features | None = None, fragments=None):
+           keep: Iterable[str] = (), features: Features | None = None, fragments=None, plan=None):
     """The framebuffer (H, W, 4), float32 (float64 under x64), linear, row 0 at the top.
 
     ``mode="hard"`` is OpenGL's rasterization; ``"soft"`` the differentiable SoftRas blend
     (``soft`` settings). Pass ``fragments`` (from :func:`rasterize_scene`) to reuse
-    visibility, ``features``/``keep`` as for :func:`jaxlight.shade_vertices`. Differentiable
-    with respect to every array in ``scene`` (through the fragments' barycentrics and, in
-    soft mode, the silhouettes).
+    visibility, ``features``/``keep`` as for :func:`jaxlight.shade_vertices`, and a ``plan``
+    (:func:`plan_scene`) when the geometry is traced. Differentiable with respect to every
+    array in ``scene`` (through the fragments' barycentrics and, in soft mode, the
+    silhouettes).
     """
     if features is None:
         features = features_of(scene.state, keep)
     if fragments is None:
-        fragments = rasterize_scene(scene, mode, soft)
+        fragments = rasterize_scene(scene, mode, soft, plan=plan)
     return _render(features, scene, fragments, mode, soft)
