@@ -107,13 +107,13 @@ def light_geometry(key: LightKey, light: Light, V: Vec3, VP_e: Vec3) -> LightGeo
     p = light.position
     if key.positional:
         to_light = safe.sub(tuple(p[..., c] / p[..., 3] for c in range(3)), V)
-        VP = safe.normalize(to_light)
+        VP, d = safe.normalize_with_length(to_light)  # d: the distance from V to the light
     else:
         VP = safe.normalize(_vec3(p))
     att_spot = 1.0
     if key.attenuated:
         with jax.named_scope("attenuation"):
-            att_spot = attenuation(light, safe.length(to_light))
+            att_spot = attenuation(light, d)
     if key.spot:
         with jax.named_scope("spot"):
             att_spot = att_spot * spot_factor(key, light, neg(VP))

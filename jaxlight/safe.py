@@ -54,10 +54,16 @@ def normalize(v: Vec3) -> Vec3:
     Used for VP (vertex to light), the half vector and the eye vector. For vectors whose
     squared length over- or underflows use :func:`normalize_robust`.
     """
+    return normalize_with_length(v)[0]
+
+
+def normalize_with_length(v: Vec3) -> tuple[Vec3, object]:
+    """(v / |v|, |v|) from one square root; both 0 (with gradient 0) for v = 0."""
     n2 = dot(v, v)
     ok = n2 > 0
-    inv = jnp.where(ok, 1 / jnp.sqrt(jnp.where(ok, n2, 1)), 0)  # XLA:CPU's rsqrt is 5x slower
-    return scale(v, inv)
+    d = jnp.where(ok, jnp.sqrt(jnp.where(ok, n2, 1)), 0)
+    inv = jnp.where(ok, 1 / jnp.where(ok, d, 1), 0)  # 1/sqrt: XLA:CPU's rsqrt is 5x slower
+    return scale(v, inv), d
 
 
 @jax.custom_jvp

@@ -37,8 +37,11 @@ def has_scope(scopes, name):
     return any(f"/{name}/" in s or s.endswith(f"/{name}") for s in scopes)
 
 
-def count(text, op):
-    return len(re.findall(rf"= f32\[[^\]]*\]\{{?[^ ]*\s{op}\(", text))
+def count(text, op, per_vertex=True):
+    """How many ``op`` instructions the compiled program has (per-vertex ones only, unless
+    ``per_vertex=False``: the cone's cosine, say, is one scalar per light)."""
+    shape = r"\d[^\]]*" if per_vertex else r"[^\]]*"
+    return len(re.findall(rf"= f32\[{shape}\]\{{?[^ ]*\s{op}\(", text))
 
 
 def lit(**kw):
@@ -82,15 +85,16 @@ def test_unattenuated_point_light_has_no_attenuation():
     state_att = state.with_light(0, quadratic_attenuation=0.1)
     _, text_att, scopes_att = compiled(state_att)
     assert has_scope(scopes_att, "attenuation")
-    assert count(text_att, "sqrt") > count(text, "sqrt")
+    # 1 / (k_c + k_l d + k_q d²): one more per-vertex division (d itself comes with VP)
+    assert count(text_att, "divide") > count(text, "divide")
 
 
 def test_spot_term_only_for_spot_lights():
     state = lit().with_light(0, enabled=True, position=(0, 0, 5, 1))
     _, text, scopes = compiled(state)
-    assert not has_scope(scopes, "spot") and count(text, "cosine") == 0
+    assert not has_scope(scopes, "spot") and count(text, "cosine", per_vertex=False) == 0
     _, text_spot, scopes_spot = compiled(state.with_light(0, spot_cutoff=30.0))
-    assert has_scope(scopes_spot, "spot") and count(text_spot, "cosine") >= 1
+    assert has_scope(scopes_spot, "spot") and count(text_spot, "cosine", per_vertex=False) >= 1
     # A spot with exponent 0 is a plain cone test: no exp(s log x).
     assert count(text_spot, "exponential") == 0
     _, text_exp, _ = compiled(state.with_light(0, spot_cutoff=30.0, spot_exponent=8.0))
