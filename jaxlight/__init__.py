@@ -2,7 +2,9 @@
 
 The pieces, each usable alone: :mod:`~jaxlight.state` (the GL state as pytrees),
 :mod:`~jaxlight.features` (its static key), :mod:`~jaxlight.transform`,
-:mod:`~jaxlight.lighting` (the equation), :mod:`~jaxlight.gl` (a GL-style facade).
+:mod:`~jaxlight.lighting` (the equation), :mod:`~jaxlight.gl` (a GL-style facade),
+:mod:`~jaxlight.raster` (rasterize / interpolate / blend), :mod:`~jaxlight.render` (their
+composition), :mod:`~jaxlight.scene` (scene files).
 """
 
 from .features import Features, LightKey, features_of
@@ -18,6 +20,8 @@ from .state import (
     validate,
 )
 from .vertex import shade_vertices
+from .scene import Camera, RenderSettings, Scene, SceneError, load_scene, save_scene, scene_from_dict
+from .render import SoftSettings, plan_scene, rasterize_scene, render
 
 __all__ = [
     "MAX_LIGHTS",
@@ -34,4 +38,15 @@ __all__ = [
     "shade",
     "shade_vertices",
     "validate",
+    "Camera",
+    "RenderSettings",
+    "Scene",
+    "SceneError",
+    "load_scene",
+    "save_scene",
+    "scene_from_dict",
+    "SoftSettings",
+    "plan_scene",
+    "rasterize_scene",
+    "render",
 ]
