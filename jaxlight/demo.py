@@ -18,6 +18,7 @@ import numpy as np
 
 from . import mesh as meshes
 from .scene import Scene, scene_from_dict
+from .transform import look_at
 
 
 def demo_scene_dict(width: int = 512, height: int = 384) -> dict:
@@ -38,7 +39,8 @@ def demo_scene_dict(width: int = 512, height: int = 384) -> dict:
         "clear_color": [0.005, 0.006, 0.012, 1.0],
         "camera": {"eye": [0.0, 1.6, 5.5], "center": [0.0, -0.2, 0.0], "up": [0, 1, 0], "fovy": 45, "near": 0.5, "far": 30},
         "lighting": True,
-        "light_modelview": _look_at([0.0, 1.6, 5.5], [0.0, -0.2, 0.0], [0, 1, 0]).tolist(),
+        # the lights are given in world space: set under the view matrix, as after gluLookAt
+        "light_modelview": np.asarray(look_at([0.0, 1.6, 5.5], [0.0, -0.2, 0.0], [0, 1, 0]), float).tolist(),
         "lights": [
             {"enabled": True, "position": [-1.0, 1.5, 1.0, 0.0], "diffuse": [0.25, 0.3, 0.45, 1], "specular": [0.3, 0.3, 0.4, 1]},
             {"enabled": True, "position": [2.5, 1.0, 1.5, 1.0], "diffuse": [1.0, 0.6, 0.3, 1], "specular": [1.0, 0.8, 0.6, 1],
@@ -53,18 +55,6 @@ def demo_scene_dict(width: int = 512, height: int = 384) -> dict:
         "mesh": {"positions": positions.tolist(), "normals": normals.tolist(), "triangles": triangles.tolist(),
                  "colors": colors.tolist()},
     }
-
-
-def _look_at(eye, center, up) -> np.ndarray:
-    eye, center, up = (np.asarray(v, float) for v in (eye, center, up))
-    f = (center - eye) / np.linalg.norm(center - eye)
-    s = np.cross(f, up)
-    s /= np.linalg.norm(s)
-    u = np.cross(s, f)
-    m = np.eye(4)
-    m[:3, :3] = np.stack([s, u, -f])
-    m[:3, 3] = -m[:3, :3] @ eye
-    return m
 
 
 def demo_scene(width: int = 512, height: int = 384) -> Scene:
