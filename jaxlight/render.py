@@ -95,16 +95,15 @@ def shade_fragments(shaded: Shaded, fragments, state: LightingState, settings: R
                     *, front_facing=None):
     """Per-pixel (or per-candidate) colours from per-vertex colours: interpolate smooth or
     flat (provoking vertex), pick the back colour on back-facing fragments, add the secondary
-    colour after interpolation (separate specular), clamp when ``clamp_fragment_color``."""
+    colour after interpolation (separate specular), clamp when ``clamp_fragment_color`` (the
+    colour sum too: Mesa and the spec clamp it only there)."""
     flat = state.shade_model == "FLAT"
     kw = dict(flat=flat, provoking=settings.provoking_vertex)
 
     def colour(primary, secondary):
         c = raster.interpolate(primary, fragments, **kw)
-        if secondary is not None:
+        if secondary is not None:  # the colour sum (GL 2.1 §3.9), clamped below with the fragment
             c = c + raster.interpolate(secondary, fragments, **kw)
-            if state.clamp_vertex_color:  # GL 2.1 §3.9: the sum is clamped again
-                c = jnp.clip(c, 0, 1)
         return c
 
     front = colour(shaded.front, shaded.front_secondary)
