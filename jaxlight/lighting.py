@@ -180,11 +180,15 @@ class FaceSum:
         """c = e_cm + a_cm a_cs + (the sum), with alpha = d_cm's; and the secondary colour."""
         m = self.material
         c = m.emission + m.ambient * a_cs + self.lit
+        secondary = self.secondary
         for prop, total in self.per_vertex.items():
-            c = c + getattr(m, prop) * total
+            term = getattr(m, prop) * total
+            if prop == "specular" and secondary is not None:
+                secondary = secondary + term  # separate specular, from the vertex colour
+            else:
+                c = c + term
         channel = jnp.arange(4)
         c = jnp.where(channel == 3, m.diffuse[..., 3:4], c)  # alpha: no concatenation
-        secondary = self.secondary
         if clamp:
             c = jnp.clip(c, 0, 1)
             if secondary is not None:

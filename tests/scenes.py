@@ -78,6 +78,10 @@ def conformance_scenes():
                                              material={**SHINY, "back": back},
                                              light_model={"two_side": True, "color_control": "SEPARATE_SPECULAR_COLOR"},
                                              mesh_kw={"facing": 0.5}))
+    add("separate_specular_color_material_specular",
+        _scene(17, lights=[{**RED_LIGHT, "position": [0.3, 0.4, 1, 0]}], material=SHINY,
+               color_material={"enabled": True, "face": "FRONT", "mode": "SPECULAR"},
+               light_model={"color_control": "SEPARATE_SPECULAR_COLOR"}, mesh_kw={"colors": True}))
     add("separate_specular", _scene(16, lights=[{"enabled": True, "position": [0.2, 0.4, 1, 0]}],
                                     material={"specular": [1, 1, 1, 1], "shininess": 5},
                                     light_model={"color_control": "GL_SEPARATE_SPECULAR_COLOR"}))

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 
 import jaxlight as jl
 from jaxlight.scene import load_scene
@@ -60,6 +60,20 @@ def assert_close(actual, expected, rtol, atol, mask=None, name=""):
 
 SCENES = conformance_scenes()
 
+_SEPARATE_SPECULAR_COLOR_MATERIAL = {
+    "lighting": True,
+    "lights": [{"enabled": True, "position": [0.4, 0.9, 0.2, 1.0], "specular": [0, 0, 1, 0], "diffuse": [0, 0, 0, 0],
+                "spot_direction": [-0.38, -0.19, -0.99], "spot_cutoff": 10.0}],
+    "material": {"ambient": [0, 0, 0, 0], "diffuse": [0, 0, 0, 0], "specular": [0, 0, 0, 0], "shininess": 0.0},
+    "light_model": {"ambient": [0, 0, 0, 0], "color_control": "SEPARATE_SPECULAR_COLOR"},
+    "clamp_vertex_color": False,
+    "color_material": {"enabled": True, "face": "FRONT", "mode": "SPECULAR"},
+    "mesh": {"positions": [[-1.127, 0.512, -2.558], [0.3, 0.2, -2.0], [0.0, 0.5, -3.0]],
+             "normals": [[0.457, -0.777, 0.434], [0, 0, 1], [0.3, 0.3, 0.9]],
+             "colors": [[0.7, 0.06, 0.73, 0.5], [0.2, 0.3, 0.4, 1.0], [0.9, 0.8, 0.7, 0.6]],
+             "triangles": [[0, 1, 2]]},
+}
+
 
 @pytest.mark.parametrize("name,scene", [(n, s) for n, s, _ in SCENES], ids=[n for n, _, _ in SCENES])
 def test_conformance_scenes_match_reference(name, scene):
@@ -77,6 +91,7 @@ def test_random_scenes_float64_match_reference_to_1e12(scene):
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(random_scene())
+@example(_SEPARATE_SPECULAR_COLOR_MATERIAL)  # found by hypothesis: per-vertex specular went to the primary
 def test_random_scenes_float32_match_reference_to_1e5(scene):
     mask = decision_margin(scene) > 1e-4
     assert_close(jaxlight_shade(scene, x64=False), reference_shade(scene), rtol=1e-5, atol=1e-5, mask=mask)
