@@ -271,14 +271,14 @@ def _soft_kernel(clip, triangles, width, height, K, blur_radius, flags, plan: Ra
     f = jnp.maximum(face_id, 0)
     pwin, _, _ = near_polygons(clip[triangles], width, height)  # (M,4,3)
     orient = jnp.sign(_poly_area2(jax.lax.stop_gradient(pwin)))[f]
-    # one packed (M, 20) table, one row gather (one row scatter-add in the backward pass)
-    table = jnp.concatenate([clip[triangles].reshape(-1, 12), pwin[..., :2].reshape(-1, 8)], axis=1)
-    rows = table[f]  # (H,W,K,20)
-    corners = [tuple(rows[..., 4 * k + c] for c in range(4)) for k in range(3)]
+    # structure of arrays: one gather of a (N,) / (M,) column per scalar (and one scatter-add
+    # of a (H,W,K) cotangent per scalar in the backward pass); a row gather of a packed
+    # (M, 20) table (and its row scatter-add) is several times slower on XLA:CPU
+    corners = gather_corners(clip, triangles, f)
     px, py = pixel_centres(width, height)
     px, py = px[..., None].astype(clip.dtype), py[..., None].astype(clip.dtype)
-    xs = [rows[..., 12 + 2 * k] - px for k in range(4)]
-    ys = [rows[..., 13 + 2 * k] - py for k in range(4)]
+    xs = [pwin[:, k, 0][f] - px for k in range(4)]
+    ys = [pwin[:, k, 1][f] - py for k in range(4)]
     dmin, inside = None, orient != 0
     for k in range(4):
         ax, ay, bx, by = xs[k], ys[k], xs[(k + 1) % 4], ys[(k + 1) % 4]
