@@ -386,6 +386,20 @@ def _read_exr(path: str) -> np.ndarray:
     return np.stack(planes + [alpha], axis=-1)
 
 
+def existing_file(path, kind: str, extensions) -> tuple[str, str]:
+    """(path, lower-case extension) of an existing ``kind`` file with an allowed extension;
+    ValueError / FileNotFoundError naming the file otherwise."""
+    path = os.fspath(path)
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in extensions:
+        raise ValueError(
+            f"{kind} file {path!r}: unsupported extension {ext or '(none)'!r}; allowed: {', '.join(extensions)}"
+        )
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{kind} file {path!r} does not exist or is not a file")
+    return path, ext
+
+
 def read_image(path, srgb: bool = False) -> np.ndarray:
     """Read an image as ``(H, W, 4)`` float32, row 0 at the top.
 
@@ -396,15 +410,7 @@ def read_image(path, srgb: bool = False) -> np.ndarray:
     values. Raises ``FileNotFoundError`` for a missing file and ``ValueError`` naming the file
     for an unsupported extension or content.
     """
-    path = os.fspath(path)
-    ext = os.path.splitext(path)[1].lower()
-    if ext not in READ_EXTENSIONS:
-        raise ValueError(
-            f"image file {path!r}: unsupported extension {ext or '(none)'!r}; "
-            f"allowed: {', '.join(READ_EXTENSIONS)}"
-        )
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"image file {path!r} does not exist or is not a file")
+    path, ext = existing_file(path, "image", READ_EXTENSIONS)
     try:
         if ext == ".npy":
             a = np.load(path, allow_pickle=False)

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import math
 import numbers
-import os
 import typing
 
 import numpy as np
@@ -499,15 +498,9 @@ def load_mesh(path, merge_vertices: bool | None = None) -> Mesh:
     Raises ``FileNotFoundError`` for a missing file and ``ValueError`` naming the file for an
     unsupported extension, an unreadable file or one with no triangles.
     """
-    path = os.fspath(path)
-    ext = os.path.splitext(path)[1].lower()
-    if ext not in MESH_EXTENSIONS:
-        raise ValueError(
-            f"mesh file {path!r}: unsupported extension {ext or '(none)'!r}; "
-            f"allowed: {', '.join(MESH_EXTENSIONS)}"
-        )
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"mesh file {path!r} does not exist or is not a file")
+    from .io import existing_file
+
+    path, ext = existing_file(path, "mesh", MESH_EXTENSIONS)
     import trimesh  # imported lazily: it is slow to import and only files need it
 
     try:
