@@ -65,6 +65,68 @@ def _linear_solver(name: str, p: int, dtype):
     return lx.Normal(lx.CG(rtol=tol, atol=tol))  # CG on the normal equations (lineax's NormalCG)
 
 
+class MarquardtTrustRegion(optx.ClassicalTrustRegion):
+    """optimistix's classical trust region with the damping started at the problem's scale.
+
+    optimistix starts Levenberg-Marquardt at lambda = 1 (step size 1) in absolute units,
+    whatever the curvature of the problem; with residuals in RMS units a colour's
+    ``J^T J`` is about 1e-3, so lambda = 1 makes the first steps short gradient steps and
+    the trust region needs several accepted steps (x3.5 each) to reach Gauss-Newton's.
+    Here the first step (optimistix's evaluation of the start point) sets
+    lambda_0 = ``tau`` * (the Gauss-Newton curvature along the gradient g = J^T r),
+    ``tau * |J g|^2 / |g|^2``, after Madsen, Nielsen and Tingleff ("Methods for non-linear
+    least squares problems", 2004: lambda_0 = tau * max diag(J^T J)), with the curvature
+    along g instead of the largest diagonal entry (one JVP and one VJP, also for the
+    matrix-free linear solvers). ``tau = 1``: along the gradient the first step goes half as
+    far as Gauss-Newton's. (Their ``tau = 1e-3`` is nearly Gauss-Newton from the start: on
+    the material fit from GL's defaults it ran into the sigmoid bounds as Gauss-Newton does;
+    1e-2 to 1 all converged, and the albedo race took 5 steps instead of 11.) Only the first
+    step evaluates it (a ``lax.cond``). A zero gradient or non-finite curvature keeps
+    optimistix's 1.
+    """
+
+    tau: float = 1.0
+
+    def step(self, first_step, y, y_eval, f_info, f_eval_info, state):
+        step_size, accept, result, new_state = super().step(first_step, y, y_eval, f_info, f_eval_info, state)
+
+        def initial(step_size):
+            r = f_eval_info.residual
+            g = f_eval_info.jac.transpose().mv(r)
+            gg = sum(jnp.sum(x * x) for x in jax.tree_util.tree_leaves(g))
+            Jg = f_eval_info.jac.mv(g)
+            q = sum(jnp.sum(x * x) for x in jax.tree_util.tree_leaves(Jg)) / jnp.where(gg > 0, gg, 1)
+            lam = self.tau * q
+            ok = (gg > 0) & (lam > jnp.finfo(lam.dtype).tiny) & jnp.isfinite(lam)
+            return jnp.where(ok, 1 / jnp.where(ok, lam, 1), step_size).astype(step_size.dtype)
+
+        step_size = jax.lax.cond(first_step, initial, lambda s: s, step_size)
+        return step_size, accept, result, type(new_state)(step_size=step_size)
+
+
+class LevenbergMarquardt(optx.AbstractGaussNewton):
+    """``optimistix.LevenbergMarquardt`` (damped Newton steps, QR by default, classical
+    trust region) with the damping started at the problem's scale
+    (:class:`MarquardtTrustRegion`)."""
+
+    rtol: float
+    atol: float
+    norm: Callable
+    descent: optx.DampedNewtonDescent
+    search: MarquardtTrustRegion
+    verbose: Callable
+
+    def __init__(self, rtol: float, atol: float, linear_solver: lx.AbstractLinearSolver = lx.QR(), tau: float = 1.0):
+        self.rtol, self.atol, self.norm = rtol, atol, optx.max_norm
+        self.descent = optx.DampedNewtonDescent(linear_solver=linear_solver)
+        self.search = MarquardtTrustRegion(tau=tau)
+        self.verbose = _quiet
+
+
+def _quiet(**kwargs) -> None:
+    return None
+
+
 def make_solver(name: str, rtol: float, atol: float, linear_solver: str, p: int, dtype, learning_rate: float):
     """(optimistix solver, is it a least-squares solver?)"""
     if name not in SOLVERS:
@@ -75,7 +137,7 @@ def make_solver(name: str, rtol: float, atol: float, linear_solver: str, p: int,
         # transform): the pseudo-inverse keeps them finite where QR returns inf
         ls = lx.AutoLinearSolver(well_posed=False)
     if name == "lm":
-        return optx.LevenbergMarquardt(rtol, atol, linear_solver=ls), True
+        return LevenbergMarquardt(rtol, atol, linear_solver=ls), True
     if name == "gn":
         return optx.GaussNewton(rtol, atol, linear_solver=ls), True
     if name == "dogleg":

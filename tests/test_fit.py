@@ -403,10 +403,11 @@ def test_solver_choice_and_matrix_free_above_the_threshold():
     import lineax as lx
     import optimistix as optx
 
-    from fit.solver import MATRIX_FREE_ABOVE, make_solver
+    from fit.solver import MATRIX_FREE_ABOVE, LevenbergMarquardt, MarquardtTrustRegion, make_solver
 
     lm, ls = make_solver("lm", 1e-8, 1e-8, "auto", MATRIX_FREE_ABOVE, jnp.float32, 1e-2)
-    assert isinstance(lm, optx.LevenbergMarquardt) and ls and isinstance(lm.descent.linear_solver, lx.QR)
+    assert isinstance(lm, LevenbergMarquardt) and ls and isinstance(lm.descent.linear_solver, lx.QR)
+    assert isinstance(lm.descent, optx.DampedNewtonDescent) and isinstance(lm.search, MarquardtTrustRegion)
     lm, _ = make_solver("lm", 1e-8, 1e-8, "auto", MATRIX_FREE_ABOVE + 1, jnp.float32, 1e-2)
     assert isinstance(lm.descent.linear_solver, lx.LSMR)
     lm, _ = make_solver("lm", 1e-8, 1e-8, "normal_cg", 3, jnp.float32, 1e-2)
@@ -417,3 +418,49 @@ def test_solver_choice_and_matrix_free_above_the_threshold():
         make_solver("newton", 1e-8, 1e-8, "auto", 3, jnp.float32, 1e-2)
     with pytest.raises(ValueError, match="linear_solver = 'lu'; allowed"):
         make_solver("lm", 1e-8, 1e-8, "lu", 3, jnp.float32, 1e-2)
+
+
+@pytest.mark.parametrize("linear_solver", [None, "lsmr"])
+def test_levenberg_marquardt_starts_its_damping_at_the_curvature_along_the_gradient(linear_solver):
+    """r(y) = A y - b: after optimistix's first step (the evaluation of the start) the step
+    size is 1 / lambda_0 with lambda_0 = tau |A g|^2 / |g|^2, g = A^T r (float64 NumPy), and
+    the next iterate is the damped Newton step with that lambda; at the solution itself
+    (g = 0) the step size stays optimistix's 1 and nothing is NaN."""
+    import lineax as lx
+    import optimistix as optx
+
+    from fit.solver import LevenbergMarquardt
+
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(40, 3)) * np.array([0.02, 0.05, 0.03])  # small curvature, as in RMS units
+    b = rng.normal(size=40) * 0.03
+    y0 = np.array([0.3, -0.2, 0.5])
+    Aj, bj = jnp.asarray(A, jnp.float32), jnp.asarray(b, jnp.float32)
+    fn = lambda y, args: (Aj @ y - bj, None)  # noqa: E731
+    ls = lx.LSMR(rtol=1e-7, atol=1e-7) if linear_solver == "lsmr" else lx.QR()
+    for tau in (1.0, 0.1):
+        solver = LevenbergMarquardt(1e-8, 1e-8, linear_solver=ls, tau=tau)
+        y = jnp.asarray(y0, jnp.float32)
+        state = solver.init(fn, y, None, {}, jax.ShapeDtypeStruct((40,), jnp.float32), None, frozenset())
+        y1, state, _ = solver.step(fn, y, None, {}, state, frozenset())
+        r = A @ y0 - b
+        g = A.T @ r
+        lam = tau * np.sum((A @ g) ** 2) / np.sum(g * g)
+        assert np.isclose(float(state.search_state.step_size), 1 / lam, rtol=1e-4)
+        expected = y0 - np.linalg.solve(A.T @ A + lam * np.eye(3), g)
+        assert np.allclose(np.asarray(state.y_eval), expected, rtol=2e-3, atol=1e-6)
+        # optimistix's own solver would take a much shorter first step (lambda = 1)
+        own = optx.LevenbergMarquardt(1e-8, 1e-8, linear_solver=ls)
+        st = own.init(fn, y, None, {}, jax.ShapeDtypeStruct((40,), jnp.float32), None, frozenset())
+        _, st, _ = own.step(fn, y, None, {}, st, frozenset())
+        assert np.linalg.norm(np.asarray(st.y_eval) - y0) < 0.5 * np.linalg.norm(expected - y0)
+    y_star = np.linalg.lstsq(A, b, rcond=None)[0]
+    fn0 = lambda y, args: (jnp.asarray(A) @ y - jnp.asarray(b), None)  # noqa: E731
+    with jax.enable_x64(True):
+        solver = LevenbergMarquardt(1e-8, 1e-8, linear_solver=ls)
+        y = jnp.asarray(y_star, jnp.float64)
+        state = solver.init(fn0, y, None, {}, jax.ShapeDtypeStruct((40,), jnp.float64), None, frozenset())
+        _, state, _ = solver.step(fn0, y, None, {}, state, frozenset())
+        # g = A^T r is zero up to rounding: where it is exactly zero the step size stays 1
+        assert np.isfinite(float(state.search_state.step_size))
+        assert np.all(np.isfinite(np.asarray(state.y_eval)))
