@@ -29,6 +29,7 @@ from .features import Features, LightKey
 from .safe import Vec3, dot, neg
 from .state import Light, LightingState, Material
 
+TANGENT_BLOCK_SIZE = 65536  # one light: the derivative's blocks (measured best of 32k-128k)
 BLOCK_SIZE = 16384  # vertices per block of the scan: ~1 MB of intermediates per light
 
 
@@ -37,6 +38,11 @@ def block_size_for(features: Features) -> int | None:
     one light then stay in cache for the next); one light is a single streaming pass, which
     XLA runs fastest unblocked and on both cores."""
     return BLOCK_SIZE if len(features.lights) > 1 else None
+
+
+def tangent_block_size_for(features: Features) -> int | None:
+    """Rows per block of the derivative where the value is one pass (:func:`blocked`)."""
+    return TANGENT_BLOCK_SIZE if len(features.lights) <= 1 else None
 
 
 def sums_by_matmul(features: Features) -> bool:
@@ -216,29 +222,50 @@ class FaceSum:
         else:
             self.sums[name] = self.sums[name] + weight * product
 
-    @property
-    def accumulators(self):
-        return self.sums
-
-    @accumulators.setter
-    def accumulators(self, values) -> None:
-        self.sums = values
-
-    def totals(self) -> dict[str, Array]:
+    def totals(self, sums: dict, columns: list) -> dict[str, Array]:
         """Every sum, (M, 4) (or (4,) where nothing per-vertex went into it)."""
-        if not self.columns:
-            return self.sums
-        names = list(self.sums)
-        W = jnp.stack([w for _, w, _ in self.columns])  # (k, M): each weight a contiguous row
+        if not columns:
+            return sums
+        names = list(sums)
+        W = jnp.stack([w for _, w, _ in columns])  # (k, M): each weight a contiguous row
         K = jnp.stack([jnp.concatenate([p if n == name else jnp.zeros_like(p) for n in names])
-                       for name, _, p in self.columns])  # (k, 4 b)
+                       for name, _, p in columns])  # (k, 4 b)
         S = weighted_sums(W, K, self.matmul)  # (M, 4 b) = Wᵀ K: every sum at once
-        return {n: self.sums[n] + S[..., 4 * i:4 * i + 4] for i, n in enumerate(names)}
+        return {n: sums[n] + S[..., 4 * i:4 * i + 4] for i, n in enumerate(names)}
 
     def colors(self, a_cs: Array, clamp: bool):
-        """c = e_cm + a_cm a_cs + (the sum), with alpha = d_cm's; and the secondary colour."""
-        m = self.material
-        sums = self.totals()
+        """c = e_cm + a_cm a_cs + (the sum), with alpha = d_cm's; and the secondary colour.
+
+        One light (``matmul=False``) has a custom JVP: the same colours evaluated one channel
+        at a time (:meth:`colors_by_channel`), whose backward pass reduces (M,) arrays where
+        the (M, 4) layout would reduce strided columns (measured 1.5x faster backward on
+        XLA:CPU); the value keeps the (M, 4) form, which runs 2x faster forward than
+        stacking the channels."""
+        names = [n for n, _, _ in self.columns]
+        inputs = (self.material, a_cs, self.sums, [w for _, w, _ in self.columns], [p for _, _, p in self.columns])
+
+        def unpack(material, a_cs, sums, ws, ps):
+            return material, a_cs, sums, list(zip(names, ws, ps))
+
+        def stacked(inputs):
+            return self._colors(*unpack(*inputs), clamp)
+
+        if self.matmul:
+            return stacked(inputs)
+
+        @jax.custom_jvp
+        def by_channel(inputs):
+            return stacked(inputs)
+
+        @by_channel.defjvp
+        def _jvp(primals, tangents):
+            _, out_dot = jax.jvp(lambda x: self.colors_by_channel(*unpack(*x), clamp), primals, tangents)
+            return stacked(primals[0]), out_dot
+
+        return by_channel(inputs)
+
+    def _colors(self, m: FaceMaterial, a_cs, sums: dict, columns: list, clamp: bool):
+        sums = self.totals(sums, columns)
         c = m.emission + m.ambient * a_cs + sums["lit"]
         secondary = sums.get("secondary")
         for prop in ("ambient", "diffuse", "specular"):
@@ -259,6 +286,43 @@ class FaceSum:
         if secondary is not None:
             secondary = jnp.broadcast_to(secondary, jnp.shape(c))
         # The secondary colour's alpha is 0 (the spec; Mesa gives 1, which the sum ignores).
+        return c, secondary
+
+    def colors_by_channel(self, m: FaceMaterial, a_cs, sums: dict, columns: list, clamp: bool):
+        """:meth:`_colors` one colour channel at a time, as (M,) arrays stacked into (M, 4)
+        at the end, with the sums broadcast, Σ_j W_j K_jc: in the backward pass each
+        product's gradient is a reduction of an (M,) array."""
+        m_rows = self.zero.shape[0]
+        dtype = self.zero.dtype
+        sums = {n: [v[..., ch] for ch in range(3)] for n, v in sums.items()}
+        for name, w, product in columns:
+            for ch in range(3):
+                sums[name][ch] = sums[name][ch] + w * product[ch]
+        c, secondary = [], None if "secondary" not in sums else []
+        for ch in range(3):
+            c_ch = m.emission[..., ch] + m.ambient[..., ch] * a_cs[ch] + sums["lit"][ch]
+            s_ch = None if secondary is None else sums["secondary"][ch]
+            for prop in ("ambient", "diffuse", "specular"):
+                if prop not in sums:
+                    continue
+                term = getattr(m, prop)[..., ch] * sums[prop][ch]
+                if prop == "specular" and s_ch is not None:
+                    s_ch = s_ch + term  # separate specular, from the vertex colour
+                else:
+                    c_ch = c_ch + term
+            c.append(c_ch)
+            if secondary is not None:
+                secondary.append(s_ch)
+        c.append(m.diffuse[..., 3])  # alpha
+        c = [jnp.broadcast_to(x, (m_rows,)).astype(dtype) for x in c]
+        if clamp:
+            c = [safe.clamp01(x) for x in c]
+        c = jnp.stack(c, axis=-1)
+        if secondary is not None:
+            secondary = [jnp.broadcast_to(x, (m_rows,)).astype(dtype) for x in secondary]
+            if clamp:
+                secondary = [safe.clamp01(x) for x in secondary]
+            secondary = jnp.stack(secondary + [jnp.zeros((m_rows,), dtype)], axis=-1)
         return c, secondary
 
 
@@ -324,15 +388,62 @@ def _vec3(x: Array) -> Vec3:
     return (x[..., 0], x[..., 1], x[..., 2])
 
 
-def blocked(fn, n: int, arrays: tuple, block_size: int | None = BLOCK_SIZE):
-    """Apply ``fn(*blocks)`` to consecutive blocks of ``block_size`` rows of each (N, k)
-    array in ``arrays`` (None entries pass through) with ``lax.scan``, and join the
+def blocked(fn, n: int, arrays: tuple, block_size: int | None = BLOCK_SIZE, params=None,
+            tangent_block_size: int | None = None):
+    """Apply ``fn(params, *blocks)`` to consecutive blocks of ``block_size`` rows of each
+    (N, k) array in ``arrays`` (None entries pass through) with ``lax.scan``, and join the
     (rows, ...) outputs back to N rows. Each block arrives as a tuple of its k columns, (rows,)
     each: the scan slices contiguous memory and the kernel gets structure-of-arrays. N is
     padded with zeros to a whole number of blocks; the safe functions keep the padding
-    finite and it is cut off again. ``block_size=None`` applies ``fn`` to all rows at once."""
+    finite and it is cut off again. ``block_size=None`` applies ``fn`` to all rows at once.
+
+    ``tangent_block_size``: with ``block_size=None``, the value is still formed in one pass,
+    but its derivative (JVP, and so the backward pass) blocks by this many rows: the
+    backward pass has many more intermediates per vertex than the forward, and in blocks
+    they stay in cache (one directional light at 10^6 vertices, measured: backward 22 ->
+    16 ms, while the blocked forward would be 2x slower than one pass)."""
     if block_size is None or n <= block_size:
-        return fn(*(None if x is None else tuple(x[:, c] for c in range(x.shape[1])) for x in arrays))
+        def whole(params, arrays):
+            return fn(params, *(None if x is None else tuple(x[:, c] for c in range(x.shape[1])) for x in arrays))
+
+        if tangent_block_size is None or n <= tangent_block_size:
+            return whole(params, arrays)
+
+        # Only the leaves of params that the kernel reads go through the custom_jvp: jit
+        # cannot prune arguments across it, and each unused one costs a buffer per call.
+        leaves, treedef = jax.tree_util.tree_flatten(params)
+        used = _used_leaves(whole, params, arrays)
+        kept = [x for x, u in zip(leaves, used) if u]
+        shapes = [jax.ShapeDtypeStruct(jnp.shape(x), jnp.result_type(x)) for x in leaves]
+
+        def rebuild(kept):
+            it = iter(kept)
+            return jax.tree_util.tree_unflatten(
+                treedef, [next(it) if u else jnp.zeros(sd.shape, sd.dtype) for u, sd in zip(used, shapes)])
+
+        @jax.custom_jvp
+        def one_pass(kept, arrays):
+            return whole(rebuild(kept), arrays)
+
+        @one_pass.defjvp
+        def _one_pass_jvp(primals, tangents):
+            _, out_dot = jax.jvp(lambda k, a: _scan_blocks(fn, n, a, tangent_block_size, rebuild(k)), primals, tangents)
+            return one_pass(*primals), out_dot
+
+        return one_pass(kept, arrays)
+    return _scan_blocks(fn, n, arrays, block_size, params)
+
+
+def _used_leaves(f, *args) -> list[bool]:
+    """Which leaves of ``args[0]`` the traced ``f(*args)`` reads (at the top level of its
+    jaxpr; a leaf passed into a sub-computation counts as read)."""
+    jaxpr = jax.make_jaxpr(f)(*args).jaxpr
+    n = len(jax.tree_util.tree_leaves(args[0]))
+    read = {id(v) for eqn in jaxpr.eqns for v in eqn.invars} | {id(v) for v in jaxpr.outvars}
+    return [id(v) in read for v in jaxpr.invars[:n]]
+
+
+def _scan_blocks(fn, n: int, arrays: tuple, block_size: int, params):
     blocks = -(-n // block_size)
     pad = blocks * block_size - n
 
@@ -346,7 +457,7 @@ def blocked(fn, n: int, arrays: tuple, block_size: int | None = BLOCK_SIZE):
     block_fn = jax.checkpoint(fn)
 
     def step(carry, xs):
-        return carry, block_fn(*xs)
+        return carry, block_fn(params, *xs)
 
     _, out = jax.lax.scan(step, None, tuple(split(x) for x in arrays))
     return jax.tree_util.tree_map(lambda y: y.reshape((blocks * block_size,) + y.shape[2:])[:n], out)
@@ -372,10 +483,11 @@ def shade(
     elif colors is None:
         colors = jnp.broadcast_to(state.current_color, n.shape[:-1] + (4,)).astype(n.dtype)
 
-    def block(V, n, colors):
+    def block(state, V, n, colors):
         return light_vertices(features, state, V, n, None if colors is None else jnp.stack(colors, axis=-1))
 
     if block_size == "auto":
         block_size = block_size_for(features)
-    front, back, front_s, back_s = blocked(block, n.shape[0], (V, n, colors), block_size)
+    front, back, front_s, back_s = blocked(block, n.shape[0], (V, n, colors), block_size, state,
+                                           tangent_block_size_for(features) if block_size is None else None)
     return Shaded(front, back, front_s, back_s)

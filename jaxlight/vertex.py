@@ -12,7 +12,7 @@ from jaxtyping import Array, Float
 
 from . import transform
 from .features import Features, features_of
-from .lighting import Shaded, block_size_for, blocked, light_vertices
+from .lighting import Shaded, block_size_for, blocked, light_vertices, tangent_block_size_for
 from .state import LightingState
 
 
@@ -23,7 +23,8 @@ def _shade_vertices(features: Features, state, modelview, positions, normals, co
     elif colors is None:
         colors = jnp.broadcast_to(state.current_color, normals.shape[:-1] + (4,)).astype(normals.dtype)
 
-    def block(positions, normals, colors):
+    def block(params, positions, normals, colors):
+        state, modelview = params
         positions, normals = jnp.stack(positions, -1), jnp.stack(normals, -1)
         V = transform.eye_positions(modelview, positions)
         n = transform.eye_normals(
@@ -34,7 +35,8 @@ def _shade_vertices(features: Features, state, modelview, positions, normals, co
 
     if block_size == "auto":
         block_size = block_size_for(features)
-    return Shaded(*blocked(block, positions.shape[0], (positions, normals, colors), block_size))
+    return Shaded(*blocked(block, positions.shape[0], (positions, normals, colors), block_size, (state, modelview),
+                           tangent_block_size_for(features) if block_size is None else None))
 
 
 def _vec3(x):

@@ -184,3 +184,65 @@ def test_no_nan_at_edge_cases(case, dtype):
             assert np.all(np.isfinite(g)), case
         # Forward mode along each parameter, as optimistix builds its Jacobians.
         assert np.all(np.isfinite(jax.jacfwd(loss)(flat, P, N)))
+
+
+def one_light_state(clamp=False):
+    """One light with every term live (attenuated spot, local viewer, two-sided, separate
+    specular, unclamped, colour material on the front): the one-light kernel's own
+    derivatives, by channel (FaceSum.colors) and in blocks (lighting.blocked)."""
+    s = general_state()
+    s = jl.LightingState.default(
+        lighting=True, front=s.front, back=s.back, light_model=s.light_model, clamp_vertex_color=clamp,
+        color_material=jl.ColorMaterial(enabled=True, face="FRONT", mode="AMBIENT_AND_DIFFUSE"))
+    return s.with_light(0, enabled=True, position=(0.5, 1.5, 3.0, 1.0), ambient=(0.1, 0.2, 0.1, 1),
+                        diffuse=(0.9, 0.8, 0.7, 1), specular=(0.8, 0.9, 1.0, 1),
+                        spot_direction=(-0.1, -0.3, -1.0), spot_cutoff=60.0, spot_exponent=3.5,
+                        constant_attenuation=0.8, linear_attenuation=0.2, quadratic_attenuation=0.05)
+
+
+def test_gradients_one_light_by_channel_match_finite_differences(x64):
+    state = one_light_state()
+    assert len(jl.features_of(state).lights) == 1
+    P, N, C = mesh(8, seed=3)
+    _check(state, P, N, C)
+
+
+@pytest.mark.parametrize("clamp", [False, True])
+def test_one_light_derivative_in_blocks_equals_one_pass(x64, monkeypatch, clamp):
+    """Above lighting.TANGENT_BLOCK_SIZE vertices the value is one pass and the derivative
+    runs in blocks (with padding: 10 vertices in blocks of 4): the same gradient and JVP as
+    the derivative in one pass, and (unclamped) as central differences."""
+    from jaxlight import lighting
+
+    state = one_light_state(clamp)
+    features = jl.features_of(state, keep={"*"})
+    P, N, _ = mesh(10, seed=5)
+    V, n = jnp.asarray(P), jnp.asarray(N)
+    w = jnp.asarray(np.random.default_rng(2).uniform(0.5, 1.5, size=(10, 4)))
+    flat, unravel = ravel_pytree(state)
+
+    def run(tangent_block):
+        monkeypatch.setattr(lighting, "TANGENT_BLOCK_SIZE", tangent_block)
+
+        def loss(flat, V, n):
+            out = lighting.shade(features, unravel(flat), V, n, jnp.ones((10, 4)) * 0.7)
+            return jnp.sum(w * out.front) + jnp.sum(w * out.back) + jnp.sum(out.front_secondary)
+
+        g = jax.jit(jax.grad(loss, argnums=(0, 1, 2)))(flat, V, n)
+        d = jnp.asarray(np.random.default_rng(4).normal(size=flat.shape))
+        _, t = jax.jit(lambda f: jax.jvp(lambda x: loss(x, V, n), (f,), (d,)))(flat)
+        scans = (str(jax.make_jaxpr(jax.grad(loss))(flat, V, n)).count("scan["),
+                 str(jax.make_jaxpr(loss)(flat, V, n)).count("scan["))
+        return g, t, loss, scans
+
+    g_blocks, t_blocks, loss, scans = run(4)
+    assert scans[0] >= 1 and scans[1] == 0  # blocks in the derivative only
+    g_one, t_one, _, scans = run(None)
+    assert scans == (0, 0)
+    for a, b in zip(g_blocks, g_one):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(t_blocks, t_one, rtol=1e-12)
+    if not clamp:  # (clamped, an alpha of exactly 1 has the one-sided slope 1: documented)
+        fd = central_differences(lambda x: float(loss(jnp.asarray(x), V, n)), flat, 1e-6)
+        np.testing.assert_allclose(g_blocks[0], fd, rtol=1e-6, atol=1e-8)
+    assert all(np.all(np.isfinite(np.asarray(g))) for g in g_blocks)
