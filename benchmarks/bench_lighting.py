@@ -8,7 +8,9 @@ specular; eight attenuated spot lights with specular and a local viewer): compil
 apart, forward median, the NumPy median, the backward pass (gradient of the summed colours
 with respect to every state parameter) against the forward, and the memory-streaming floor
 of the bytes the kernel must read and write, from the bandwidth measured in the same run.
-Also the time the specialisation saves (the same scene with every term kept live).
+Also the time the specialisation saves (the same scene with every term kept live). Every
+program is compiled with :func:`jaxlight.compiler_options` (512-bit vectors on AVX-512), as
+jaxlight's own jitted kernels are.
 """
 
 from __future__ import annotations
@@ -65,15 +67,16 @@ def bench_case(name, state, n, repeats, bandwidth):
     N /= np.linalg.norm(N, axis=1, keepdims=True)
     Vj, Nj = jnp.asarray(V), jnp.asarray(N)
     features = jl.features_of(state)
-    forward = jax.jit(lambda s, V, n: jl.shade(features, s, V, n).front)
+    opts = jl.compiler_options()  # what jaxlight's own jitted kernels use (jaxlight/xla.py)
+    forward = jax.jit(lambda s, V, n: jl.shade(features, s, V, n).front, compiler_options=opts)
     compile_s = compile_seconds(forward, state, Vj, Nj)
     fwd = timed(forward, state, Vj, Nj, repeats=repeats)
 
     general_f = jl.features_of(state, keep={"*"})
-    general = jax.jit(lambda s, V, n: jl.shade(general_f, s, V, n).front)
+    general = jax.jit(lambda s, V, n: jl.shade(general_f, s, V, n).front, compiler_options=opts)
     gen = timed(general, state, Vj, Nj, repeats=repeats)
 
-    backward = jax.jit(jax.grad(lambda s, V, n: jnp.sum(jl.shade(features, s, V, n).front)))
+    backward = jax.jit(jax.grad(lambda s, V, n: jnp.sum(jl.shade(features, s, V, n).front)), compiler_options=opts)
     compile_b = compile_seconds(backward, state, Vj, Nj)
     bwd = timed(backward, state, Vj, Nj, repeats=repeats)
 

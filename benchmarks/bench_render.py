@@ -176,7 +176,9 @@ def worker_jax(spec: dict) -> dict:
         return jnp.sum(jnp.square(image(state, positions, scene) - target))
 
     argnums = (0, 1) if mode == "soft" else 0
-    programs = {"forward": jax.jit(image), "forward_backward": jax.jit(jax.value_and_grad(loss, argnums=argnums))}
+    opts = jl.compiler_options()  # as jaxlight's own jitted kernels
+    programs = {"forward": jax.jit(image, compiler_options=opts),
+                "forward_backward": jax.jit(jax.value_and_grad(loss, argnums=argnums), compiler_options=opts)}
     args = (scene.state, P, scene)
     measure = dict(target_s=spec["target_s"], min_repeats=spec["min_repeats"], max_repeats=spec["max_repeats"])
     for name, jitted in programs.items():

@@ -22,6 +22,7 @@ from .state import (
 from .vertex import shade_vertices
 from .scene import Camera, RenderSettings, Scene, SceneError, load_scene, save_scene, scene_from_dict
 from .render import SoftSettings, plan_scene, rasterize_scene, render
+from .xla import compiler_options
 
 __all__ = [
     "MAX_LIGHTS",
@@ -49,4 +50,5 @@ __all__ = [
     "plan_scene",
     "rasterize_scene",
     "render",
+    "compiler_options",
 ]

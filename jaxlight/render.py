@@ -15,7 +15,6 @@ times (visibility does not depend on materials or lights).
 from __future__ import annotations
 
 import dataclasses
-from functools import partial
 from typing import Iterable, Literal
 
 import jax
@@ -25,6 +24,7 @@ from jaxtyping import Array, Float
 from . import raster, transform
 from .features import Features, features_of
 from .fragment import shade_per_fragment
+from .xla import top_level_jit
 from .lighting import Shaded
 from .raster._common import norm_enum
 from .scene import Camera, RenderSettings, Scene
@@ -126,7 +126,7 @@ def shade_fragments(shaded: Shaded, fragments, state: LightingState, settings: R
 SHADINGS = ("PER_VERTEX", "PER_FRAGMENT")
 
 
-@partial(jax.jit, static_argnames=("features", "mode", "soft", "shading", "renormalize", "spot_antialias"))
+@top_level_jit(static_argnames=("features", "mode", "soft", "shading", "renormalize", "spot_antialias"))
 def _render(features: Features, scene: Scene, fragments, mode: str, soft: SoftSettings,
             shading: str = "PER_VERTEX", renormalize: bool = True, spot_antialias: bool = False):
     cam, settings, m = scene.camera, scene.settings, scene.mesh

@@ -3,7 +3,6 @@ rasterizer). This is what ``jaxlight shade`` computes."""
 
 from __future__ import annotations
 
-from functools import partial
 from typing import Iterable
 
 import jax
@@ -11,12 +10,13 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from . import transform
+from .xla import top_level_jit
 from .features import Features, features_of
 from .lighting import Shaded, block_size_for, blocked, light_vertices, tangent_block_size_for
 from .state import LightingState
 
 
-@partial(jax.jit, static_argnums=0, static_argnames="block_size")
+@top_level_jit(static_argnums=0, static_argnames="block_size")
 def _shade_vertices(features: Features, state, modelview, positions, normals, colors, block_size="auto") -> Shaded:
     if not features.needs_vertex_colors:
         colors = None

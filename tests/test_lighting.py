@@ -167,3 +167,49 @@ def test_large_inputs_are_blocked_and_match_unblocked():
     for a, b in zip(whole, blocks):
         if a is not None:
             np.testing.assert_array_equal(a, b)
+
+
+def test_compiler_options_follow_the_cpu_and_the_environment(monkeypatch):
+    """512-bit vectors exactly where /proc/cpuinfo reports AVX-512F; JAXLIGHT_VECTOR_WIDTH
+    overrides (0 = XLA's default); a bad value is an error that names it; the options
+    compile and give the same colours."""
+    from jaxlight import xla
+
+    flags = next((line.split() for line in open("/proc/cpuinfo") if line.startswith("flags")), [])
+    monkeypatch.delenv("JAXLIGHT_VECTOR_WIDTH", raising=False)
+    assert xla.compiler_options() == ({"xla_cpu_prefer_vector_width": 512} if "avx512f" in flags else {})
+    monkeypatch.setenv("JAXLIGHT_VECTOR_WIDTH", "256")
+    assert xla.compiler_options() == {"xla_cpu_prefer_vector_width": 256}
+    monkeypatch.setenv("JAXLIGHT_VECTOR_WIDTH", "0")
+    assert xla.compiler_options() == {}
+    monkeypatch.setenv("JAXLIGHT_VECTOR_WIDTH", "wide")
+    with pytest.raises(ValueError, match="JAXLIGHT_VECTOR_WIDTH = 'wide'"):
+        xla.compiler_options()
+    state = jl.LightingState.default(lighting=True).with_light(0, enabled=True)
+    f = jl.features_of(state)
+    n = jnp.asarray(np.random.default_rng(0).normal(size=(64, 3)), jnp.float32)
+    outs = [np.asarray(jax.jit(lambda s, V, n: jl.shade(f, s, V, n).front, compiler_options=o)(state, n, n))
+            for o in ({}, {"xla_cpu_prefer_vector_width": 512}, {"xla_cpu_prefer_vector_width": 256})]
+    for o in outs[1:]:
+        np.testing.assert_allclose(o, outs[0], rtol=1e-6, atol=1e-7)
+
+
+def test_top_level_jit_uses_the_options_only_at_the_top(monkeypatch):
+    """jaxlight's jitted entry points compile with compiler_options() when called with
+    concrete arrays, and inline (no options: JAX refuses them there) inside a jit or a
+    transformation; both give the same numbers."""
+    from jaxlight import xla
+
+    monkeypatch.setenv("JAXLIGHT_VECTOR_WIDTH", "512")
+    @xla.top_level_jit(static_argnums=1)
+    def f(x, k):
+        return jnp.sin(x) * k
+
+    assert f.top is not f.plain
+    x = jnp.linspace(0.0, 1.0, 32)
+    top = f(x, 2)
+    inner = jax.jit(lambda x: f(x, 3))(x)  # would raise if the options reached a nested jit
+    g = jax.grad(lambda x: jnp.sum(f(x, 2)))(x)
+    np.testing.assert_allclose(top, 2 * np.sin(np.asarray(x)), rtol=1e-6)
+    np.testing.assert_allclose(inner, 3 * np.sin(np.asarray(x)), rtol=1e-6)
+    np.testing.assert_allclose(g, 2 * np.cos(np.asarray(x)), rtol=1e-6)
