@@ -6,7 +6,7 @@ three views (shared material, one light position per view) are fitted twice: on 
 (the views stacked and vmapped) and sharded over a two-device ``"views"`` mesh (padded to
 four views; the padding view has weight 0). The residuals at the start must agree to float
 rounding, the sharded residual vector must really be split over both devices, and both fits
-must reach the same parameters (and the true ones).
+must reach the same parameters within their standard errors (and the true ones).
 """
 
 from __future__ import annotations
@@ -56,7 +56,8 @@ SCRIPT = textwrap.dedent(r"""
     for n, p in problems.items():
         r = fit.solve(p, progress=False)
         out[n] = {"code": r.code, "steps": r.steps, "rmse": r.rmse,
-                  "values": {k: np.asarray(v).tolist() for k, v in r.values.items()}}
+                  "values": {k: np.asarray(v).tolist() for k, v in r.values.items()},
+                  "stderr": {k: np.asarray(v).tolist() for k, v in r.stderr.items()}}
     out["truth"] = {"front.diffuse": TRUE["diffuse"][:3], "front.specular": TRUE["specular"][:3],
                     "front.shininess": TRUE["shininess"],
                     **{f"v{k}:lights[0].position": pos[:3] for k, pos in enumerate(positions)}}
@@ -86,7 +87,14 @@ def test_sharded_views_match_single_device():
         assert out[n]["code"] in ("successful", "stalled"), out[n]
     for k, true in out["truth"].items():
         one, two = np.asarray(out["one"]["values"][k]), np.asarray(out["two"]["values"][k])
-        print(f"{k}: max |two - one| = {np.abs(two - one).max():.3g}, max |one - true| = {np.abs(one - true).max():.3g}")
-        assert np.allclose(two, one, rtol=1e-5, atol=1e-6), (k, one, two)
+        # both fits end at float32's working precision ("stalled": fit's stall test stops
+        # once the parameters move by at most 100 eps (1 + |u|) over 10 steps), where the
+        # sharded sums round differently and the two paths part: they must agree within
+        # that convergence precision, or within their own standard errors where larger
+        se = np.asarray(out["one"]["stderr"][k]) + np.asarray(out["two"]["stderr"][k])
+        tol = 3 * se + 100 * np.finfo(np.float32).eps * (1 + np.abs(one))
+        print(f"{k}: max |two - one| = {np.abs(two - one).max():.3g} (allowed {tol.min():.3g}), "
+              f"max |one - true| = {np.abs(one - true).max():.3g}")
+        assert np.all(np.abs(two - one) <= tol), (k, one, two, tol)
         assert np.allclose(one, true, rtol=1e-3, atol=1e-4), (k, one, true)
 
