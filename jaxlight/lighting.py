@@ -29,7 +29,7 @@ from .features import Features, LightKey
 from .safe import Vec3, dot, neg
 from .state import Light, LightingState, Material
 
-TANGENT_BLOCK_SIZE = 65536  # one light: the derivative's blocks (measured best of 32k-128k)
+TANGENT_BLOCK_SIZE = 262144  # one light: the derivative's blocks (measured: 10.7 ms at 10^6 vertices; 65536: 13.5; 32768: 37)
 BLOCK_SIZE = 16384  # vertices per block of the scan: ~1 MB of intermediates per light
 
 
@@ -400,8 +400,10 @@ def blocked(fn, n: int, arrays: tuple, block_size: int | None = BLOCK_SIZE, para
     ``tangent_block_size``: with ``block_size=None``, the value is still formed in one pass,
     but its derivative (JVP, and so the backward pass) blocks by this many rows: the
     backward pass has many more intermediates per vertex than the forward, and in blocks
-    they stay in cache (one directional light at 10^6 vertices, measured: backward 22 ->
-    16 ms, while the blocked forward would be 2x slower than one pass)."""
+    they stay in cache (one directional light at 10^6 vertices, 512-bit vectors, measured:
+    backward 23 ms in one pass, 10.7 ms in blocks of 250000 rows, 13.5 in blocks of 65536,
+    37 in blocks of 32768; the blocked forward would be 2x slower than one pass). The rows
+    are split evenly: ``ceil(N / blocks)`` per block, fewer than ``blocks`` rows of padding."""
     if block_size is None or n <= block_size:
         def whole(params, arrays):
             return fn(params, *(None if x is None else tuple(x[:, c] for c in range(x.shape[1])) for x in arrays))
@@ -445,12 +447,14 @@ def _used_leaves(f, *args) -> list[bool]:
 
 def _scan_blocks(fn, n: int, arrays: tuple, block_size: int, params):
     blocks = -(-n // block_size)
-    pad = blocks * block_size - n
+    size = -(-n // blocks)  # rows per block: at most block_size, padding fewer than ``blocks`` rows
+    pad = blocks * size - n
 
     def split(x):
         if x is None:
             return None
-        return tuple(jnp.pad(x[:, c], (0, pad)).reshape(blocks, block_size) for c in range(x.shape[1]))
+        return tuple((jnp.pad(x[:, c], (0, pad)) if pad else x[:, c]).reshape(blocks, size)
+                     for c in range(x.shape[1]))
 
     # Rematerialise each block in the backward pass instead of storing every intermediate of
     # every block: the residuals would stream through memory (measured 2x slower backward).
@@ -460,7 +464,7 @@ def _scan_blocks(fn, n: int, arrays: tuple, block_size: int, params):
         return carry, block_fn(params, *xs)
 
     _, out = jax.lax.scan(step, None, tuple(split(x) for x in arrays))
-    return jax.tree_util.tree_map(lambda y: y.reshape((blocks * block_size,) + y.shape[2:])[:n], out)
+    return jax.tree_util.tree_map(lambda y: y.reshape((blocks * size,) + y.shape[2:])[:n], out)
 
 
 def shade(
