@@ -447,7 +447,10 @@ def _used_leaves(f, *args) -> list[bool]:
 
 def _scan_blocks(fn, n: int, arrays: tuple, block_size: int, params):
     blocks = -(-n // block_size)
-    size = -(-n // blocks)  # rows per block: at most block_size, padding fewer than ``blocks`` rows
+    # rows per block: N split evenly, rounded up to a multiple of 16 (one 512-bit vector of
+    # float32; unaligned sizes hit XLA:CPU cliffs, measured 24391 rows 4.5x slower than 24400)
+    align = min(16, block_size)
+    size = min(-(-(-(-n // blocks)) // align) * align, block_size)
     pad = blocks * size - n
 
     def split(x):
