@@ -403,7 +403,8 @@ def blocked(fn, n: int, arrays: tuple, block_size: int | None = BLOCK_SIZE, para
     they stay in cache (one directional light at 10^6 vertices, 512-bit vectors, measured:
     backward 23 ms in one pass, 10.7 ms in blocks of 250000 rows, 13.5 in blocks of 65536,
     37 in blocks of 32768; the blocked forward would be 2x slower than one pass). The rows
-    are split evenly: ``ceil(N / blocks)`` per block, fewer than ``blocks`` rows of padding."""
+    are split evenly: ``ceil(N / blocks)`` per block rounded up to a multiple of 16, so fewer
+    than ``16 blocks`` rows of padding."""
     if block_size is None or n <= block_size:
         def whole(params, arrays):
             return fn(params, *(None if x is None else tuple(x[:, c] for c in range(x.shape[1])) for x in arrays))
