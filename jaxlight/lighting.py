@@ -17,6 +17,8 @@ so the per-light intermediates stay in cache instead of streaming through memory
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 from functools import partial
 from typing import NamedTuple, Optional
 
@@ -30,6 +32,7 @@ from .safe import Vec3, dot, neg
 from .state import Light, LightingState, Material
 
 TANGENT_BLOCK_SIZE = 262144  # one light: the derivative's blocks (measured: 10.7 ms at 10^6 vertices; 65536: 13.5; 32768: 37)
+LIGHTS_PER_GROUP = 3  # lights of one key batched per product (measured: 2 and 3 fastest, 4 slower than none)
 BLOCK_SIZE = 16384  # vertices per block of the scan: ~1 MB of intermediates per light
 
 
@@ -214,23 +217,41 @@ class FaceSum:
         return name, getattr(self.material, prop)
 
     def add(self, prop: str, weight, light_color: Array) -> None:
-        """Add weight * m_prop * l_prop (prop = "ambient", "diffuse" or "specular")."""
+        """Add weight * m_prop * l_prop (prop = "ambient", "diffuse" or "specular"). A batch
+        of g lights (:func:`light_groups`) adds (g, M) weights with (g, 4) colours."""
         name, m = self._target(prop)
         product = m * light_color * _RGB
-        if jnp.ndim(weight):
-            self.columns.append((name, weight, product))
+        if jnp.ndim(weight) == jnp.ndim(product) - 1:  # one number per light: a constant
+            self.sums[name] = self.sums[name] + (jnp.sum(weight[:, None] * product, axis=0) if jnp.ndim(weight)
+                                                 else weight * product)
         else:
-            self.sums[name] = self.sums[name] + weight * product
+            self.columns.append((name, weight, product))
 
     def totals(self, sums: dict, columns: list) -> dict[str, Array]:
         """Every sum, (M, 4) (or (4,) where nothing per-vertex went into it)."""
         if not columns:
             return sums
         names = list(sums)
-        W = jnp.stack([w for _, w, _ in columns])  # (k, M): each weight a contiguous row
-        K = jnp.stack([jnp.concatenate([p if n == name else jnp.zeros_like(p) for n in names])
-                       for name, _, p in columns])  # (k, 4 b)
-        S = weighted_sums(W, K, self.matmul)  # (M, 4 b) = Wᵀ K: every sum at once
+
+        def rows(x):
+            return x if jnp.ndim(x) == 2 else x[None]
+
+        def K_rows(name, p):  # (rows, 4 b): the product in its sum's block of 4 columns
+            p = rows(p)
+            return jnp.concatenate([p if n == name else jnp.zeros_like(p) for n in names], axis=1)
+
+        # One product per batch of lights: rows from one vmap are one array already, and
+        # stacking them all into one thin (k, M) product ran slower (8 spot lights, 10^6
+        # vertices: 58 against 51 ms forward in batches of 3; batches of 4, 71 ms).
+        S = 0
+        singles = [c for c in columns if jnp.ndim(c[1]) == 1]
+        if singles:
+            W = jnp.stack([w for _, w, _ in singles])  # (k, M): each weight a contiguous row
+            K = jnp.concatenate([K_rows(name, p) for name, _, p in singles])  # (k, 4 b)
+            S = weighted_sums(W, K, self.matmul)  # (M, 4 b) = Wᵀ K
+        for name, w, p in columns:
+            if jnp.ndim(w) == 2:
+                S = S + weighted_sums(w, K_rows(name, p), self.matmul)
         return {n: sums[n] + S[..., 4 * i:4 * i + 4] for i, n in enumerate(names)}
 
     def colors(self, a_cs: Array, clamp: bool):
@@ -326,6 +347,43 @@ class FaceSum:
         return c, secondary
 
 
+def light_groups(features: Features) -> list[tuple[LightKey, ...]]:
+    """The enabled lights in groups that :func:`light_vertices` evaluates together: with
+    several lights, those of one key (but their index) in groups of up to
+    ``LIGHTS_PER_GROUP``; one light alone."""
+    if sums_by_matmul(features):
+        by_key: dict[LightKey, list[LightKey]] = {}
+        for key in features.lights:
+            by_key.setdefault(dataclasses.replace(key, index=0), []).append(key)
+        return [tuple(keys[i:i + LIGHTS_PER_GROUP]) for keys in by_key.values()
+                for i in range(0, len(keys), LIGHTS_PER_GROUP)]
+    return [(key,) for key in features.lights]
+
+
+def light_weights(key: LightKey, light: Light, V: Vec3, VP_e: Vec3, faces, barrier: bool = False) -> list[dict]:
+    """Light i's per-vertex weights, per face: att spot (ambient), att spot (n ⊙ VP)
+    (diffuse) and att spot f (n ⊙ ĥ)^s_rm (specular), the terms its key keeps."""
+    geo = light_geometry(key, light, V, VP_e)
+    out = []
+    for name, n_face, face in faces:
+        with jax.named_scope(name):
+            diffuse, specular = face_terms(key, light, geo, n_face, face.material.shininess)
+            terms = {}
+            if key.ambient:
+                terms["ambient"] = jnp.asarray(geo.att_spot, n_face[0].dtype)
+            if key.diffuse:
+                terms["diffuse"] = geo.att_spot * diffuse
+            if key.specular:
+                terms["specular"] = geo.att_spot * specular
+            if barrier:
+                # The per-vertex weights are computed once, as (M,) vectors, before they
+                # are broadcast into the (M, 4) colour sums; fused into the colour loop,
+                # XLA:CPU would evaluate them once per channel.
+                terms = jax.lax.optimization_barrier(terms)
+            out.append(terms)
+    return out
+
+
 def light_vertices(
     features: Features, state: LightingState, V: Vec3, n: Vec3, color: Array | None
 ) -> tuple[Array, Array, Array | None, Array | None]:
@@ -353,27 +411,20 @@ def light_vertices(
                        features.color_material_back, sep, zero, matmul)
         faces.append(("back_color", neg(n), back))
 
-    for key in features.lights:
-        light = state.lights[key.index]
-        with jax.named_scope(f"light{key.index}"):
-            geo = light_geometry(key, light, V, VP_e)
-            for name, n_face, face in faces:
-                with jax.named_scope(name):
-                    diffuse, specular = face_terms(key, light, geo, n_face, face.material.shininess)
-                    terms = {}
-                    if key.ambient:
-                        terms["ambient"] = geo.att_spot
-                    if key.diffuse:
-                        terms["diffuse"] = geo.att_spot * diffuse
-                    if key.specular:
-                        terms["specular"] = geo.att_spot * specular
-                    if not matmul:
-                        # The per-vertex weights are computed once, as (M,) vectors, before
-                        # they are broadcast into the (M, 4) colour sums; fused into the
-                        # colour loop, XLA:CPU would evaluate them once per channel.
-                        terms = jax.lax.optimization_barrier(terms)
-                    for prop, weight in terms.items():
-                        face.add(prop, weight, getattr(light, prop))
+    for keys in light_groups(features):
+        with contextlib.ExitStack() as scopes:
+            for key in keys:  # nested, so that each light's name is in the compiled program
+                scopes.enter_context(jax.named_scope(f"light{key.index}"))
+            if len(keys) == 1:
+                light = state.lights[keys[0].index]
+                weights = light_weights(keys[0], light, V, VP_e, faces, barrier=not matmul)
+            else:
+                # Lights of one key, batched: each weight is a (g, M) array of g rows.
+                light = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *(state.lights[k.index] for k in keys))
+                weights = jax.vmap(lambda L: light_weights(keys[0], L, V, VP_e, faces))(light)
+            for (_, _, face), terms in zip(faces, weights):
+                for prop, weight in terms.items():
+                    face.add(prop, weight, getattr(light, prop))
 
     a_cs = state.light_model.ambient
     front_c, front_s = front.colors(a_cs, features.clamp)

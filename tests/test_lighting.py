@@ -213,3 +213,48 @@ def test_top_level_jit_uses_the_options_only_at_the_top(monkeypatch):
     np.testing.assert_allclose(top, 2 * np.sin(np.asarray(x)), rtol=1e-6)
     np.testing.assert_allclose(inner, 3 * np.sin(np.asarray(x)), rtol=1e-6)
     np.testing.assert_allclose(g, 2 * np.cos(np.asarray(x)), rtol=1e-6)
+
+
+def test_lights_of_one_key_are_batched_and_match_one_at_a_time(monkeypatch):
+    """Several lights of one key run as one vmapped batch (``lighting.light_groups``): seven
+    lights in three keys (four attenuated spots, two directional, one attenuated point) with
+    ambient terms, two-sided: float64 colours and their gradients equal those computed one
+    light at a time (the random-scene tests hold both to the NumPy reference)."""
+    from jaxlight import lighting
+
+    with jax.enable_x64(True):
+        state = jl.LightingState.default(
+            lighting=True, front=jl.Material(specular=(0.5, 0.5, 0.5, 1), shininess=12.0),
+            light_model=jl.LightModel(two_side=True, local_viewer=True))
+        for i in range(4):
+            a = 2 * np.pi * i / 4
+            state = state.with_light(i, enabled=True, position=(2 * np.cos(a), 2 * np.sin(a), 1.0, 1.0),
+                                     ambient=(0.05, 0.04, 0.03, 1), diffuse=(0.4, 0.3, 0.2, 1),
+                                     specular=(0.3, 0.3, 0.3, 1), spot_direction=(-np.cos(a), -np.sin(a), -1.5),
+                                     spot_cutoff=50.0, spot_exponent=4.0, linear_attenuation=0.2)
+        state = state.with_light(4, enabled=True, position=(0.3, 0.5, 1.0, 0.0), diffuse=(0.2, 0.2, 0.5, 1),
+                                 ambient=(0.02, 0.02, 0.02, 1))
+        state = state.with_light(5, enabled=True, position=(-0.3, 0.2, 1.0, 0.0), diffuse=(0.5, 0.2, 0.2, 1),
+                                 ambient=(0.1, 0.1, 0.1, 1))
+        state = state.with_light(6, enabled=True, position=(0, 1, 0, 1), diffuse=(0.3, 0.6, 0.3, 1),
+                                 quadratic_attenuation=0.5)
+        features = jl.features_of(state)
+        assert [len(g) for g in lighting.light_groups(features)] == [3, 1, 2, 1]
+        rng = np.random.default_rng(3)
+        V = jnp.asarray(rng.uniform(-1, 1, (40, 3)) + np.array([0, 0, -3]))
+        n = rng.normal(size=(40, 3))
+        n = jnp.asarray(n / np.linalg.norm(n, axis=1, keepdims=True))
+
+        def run():
+            colours = jax.jit(lambda s: lighting.shade(features, s, V, n))(state)
+            grad = jax.jit(jax.grad(lambda s: jnp.sum(jnp.stack([lighting.shade(features, s, V, n).front,
+                                                                  lighting.shade(features, s, V, n).back]) ** 2)))(state)
+            return colours, grad
+
+        batched = run()
+        monkeypatch.setattr(lighting, "LIGHTS_PER_GROUP", 1)
+        assert all(len(g) == 1 for g in lighting.light_groups(features))
+        single = run()
+    for a, b in zip(jax.tree_util.tree_leaves(batched), jax.tree_util.tree_leaves(single)):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-13)
+    assert batched[0].front.shape == (40, 4) and np.ptp(np.asarray(batched[0].front)) > 0.1
