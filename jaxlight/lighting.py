@@ -157,6 +157,28 @@ def face_terms(key: LightKey, light: Light, geo: LightGeometry, n: Vec3, shinine
 _RGB = jnp.asarray([1.0, 1.0, 1.0, 0.0])  # sums of products carry no alpha
 
 
+@jax.custom_jvp
+def stack_rows(rows: list[Float[Array, "M"]]) -> Float[Array, "k M"]:
+    """jnp.stack(rows), written row by row into a zero (k, M) array.
+
+    The same array, but XLA:CPU cannot fuse the rows' computations into it: it fuses them
+    into a ``concatenate``, one loop that picks its operand per element and does not
+    vectorise (measured at 10^6 vertices: 3 point lights one at a time, forward 91 ms with
+    jnp.stack, 36 with this; 4 spots + 3 other lights, two-sided, batched as
+    :func:`light_groups` does: 95 against 45 ms). The derivative is jnp.stack's (its
+    transpose is slicing; the row-by-row form's ran slower). One light keeps jnp.stack, whose
+    rows XLA reads straight from their producers (1.8 against 3.1 ms)."""
+    W = jnp.zeros((len(rows),) + rows[0].shape, jnp.result_type(*rows))
+    for j, w in enumerate(rows):
+        W = jax.lax.dynamic_update_index_in_dim(W, w.astype(W.dtype), j, 0)
+    return W
+
+
+@stack_rows.defjvp
+def _stack_rows_jvp(primals, tangents):
+    return stack_rows(*primals), jnp.stack(tangents[0])
+
+
 @partial(jax.custom_jvp, nondiff_argnums=(2,))
 def weighted_sums(W: Float[Array, "k M"], K: Float[Array, "k c"], matmul: bool) -> Float[Array, "M c"]:
     """S = Wᵀ K: S[m, c] = Σ_j W[j, m] K[j, c], the per-vertex weights W of the lights' terms
@@ -246,7 +268,8 @@ class FaceSum:
         S = 0
         singles = [c for c in columns if jnp.ndim(c[1]) == 1]
         if singles:
-            W = jnp.stack([w for _, w, _ in singles])  # (k, M): each weight a contiguous row
+            # (k, M): each weight a contiguous row
+            W = (stack_rows if self.matmul else jnp.stack)([w for _, w, _ in singles])
             K = jnp.concatenate([K_rows(name, p) for name, _, p in singles])  # (k, 4 b)
             S = weighted_sums(W, K, self.matmul)  # (M, 4 b) = Wᵀ K
         for name, w, p in columns:

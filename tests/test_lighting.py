@@ -2,6 +2,8 @@
 fixed conformance scenes and random valid scenes (hypothesis), float64 to 1e-12 and float32
 to 1e-5 relative; batching with vmap."""
 
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -258,3 +260,30 @@ def test_lights_of_one_key_are_batched_and_match_one_at_a_time(monkeypatch):
     for a, b in zip(jax.tree_util.tree_leaves(batched), jax.tree_util.tree_leaves(single)):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-13)
     assert batched[0].front.shape == (40, 4) and np.ptp(np.asarray(batched[0].front)) > 0.1
+
+
+def test_weight_rows_are_not_concatenated():
+    """Several lights' weight rows are written row by row (``lighting.stack_rows``): the
+    same array as jnp.stack, the same derivative, and no per-vertex ``concatenate`` in the
+    compiled kernel (XLA:CPU fused the lights' computations into one, 2.5x slower)."""
+    from jaxlight import lighting
+    from jaxlight.vertex import _shade_vertices
+
+    rows = [jnp.arange(5.0) * (j + 1) for j in range(3)]
+    np.testing.assert_array_equal(lighting.stack_rows(rows), jnp.stack(rows))
+    tangents = [jnp.ones(5) * j for j in range(3)]
+    _, dW = jax.jvp(lighting.stack_rows, (rows,), (tangents,))
+    np.testing.assert_array_equal(dW, jnp.stack(tangents))
+    g = jax.grad(lambda r: jnp.sum(lighting.stack_rows(r) ** 2))(rows)
+    np.testing.assert_allclose(jnp.stack(g), 2 * jnp.stack(rows))
+
+    state = jl.LightingState.default(lighting=True, front=jl.Material(specular=(1, 1, 1, 1), shininess=8.0))
+    state = state.with_light(0, enabled=True, position=(1, 1, 1, 1)).with_light(
+        1, enabled=True, position=(0.2, 0.5, 1, 0), diffuse=(1, 0, 0, 1), specular=(0.5, 0.5, 0.5, 1))
+    features = jl.features_of(state)
+    assert [len(g) for g in lighting.light_groups(features)] == [1, 1]  # two keys: one at a time
+    m = 64
+    text = _shade_vertices.lower(features, state, jnp.eye(4), jnp.ones((m, 3)), jnp.ones((m, 3)), None).compile().as_text()
+    assert re.search(r"= f32\[\d+,64\]\{[^}]*\} (?:fusion|dynamic-update-slice)", text)  # the (k, M) rows
+    assert not re.search(r"= f32\[\d+,64\]\{[^}]*\} concatenate\(", text)
+    assert not re.search(r"concatenate_fusion[.\d]* = f32\[\d+,64\]", text)
