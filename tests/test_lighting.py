@@ -287,3 +287,33 @@ def test_weight_rows_are_not_concatenated():
     assert re.search(r"= f32\[\d+,64\]\{[^}]*\} (?:fusion|dynamic-update-slice)", text)  # the (k, M) rows
     assert not re.search(r"= f32\[\d+,64\]\{[^}]*\} concatenate\(", text)
     assert not re.search(r"concatenate_fusion[.\d]* = f32\[\d+,64\]", text)
+
+
+def test_blocks_value_and_derivative_match_one_pass():
+    """In blocks, the value comes from a loop that overlaps its last block on the one before
+    and the derivative from a padded scan (``lighting.blocked``): both equal the one-pass
+    kernel's in float64, forward and reverse mode, 1000 vertices in blocks of 96."""
+    from jaxlight.vertex import _shade_vertices
+
+    with jax.enable_x64(True):
+        state = jl.LightingState.default(lighting=True, front=jl.Material(specular=(1, 1, 1, 1), shininess=10.0),
+                                         light_model=jl.LightModel(two_side=True, local_viewer=True))
+        state = state.with_light(0, enabled=True, position=(1, 1, 1, 1), spot_cutoff=60.0, linear_attenuation=0.1)
+        state = state.with_light(1, enabled=True, position=(0.3, 1, 1, 0), diffuse=(1, 0, 0, 1))
+        rng = np.random.default_rng(1)
+        P = jnp.asarray(rng.uniform(-1, 1, (1000, 3)) + np.array([0, 0, -2]))
+        N = jnp.asarray(rng.normal(size=(1000, 3)))
+        f = jl.features_of(state)
+
+        def run(block_size):
+            def back(s, P):
+                return _shade_vertices(f, s, jnp.eye(4), P, N, None, block_size=block_size).back
+
+            out = _shade_vertices(f, state, jnp.eye(4), P, N, None, block_size=block_size)
+            grad = jax.grad(lambda s, P: jnp.sum(back(s, P) ** 2), argnums=(0, 1))(state, P)
+            tangent = jax.jvp(lambda P: back(state, P), (P,), (jnp.ones_like(P),))[1]
+            return out, grad, tangent
+
+        whole, blocks = run(4096), run(96)
+    for a, b in zip(jax.tree_util.tree_leaves(whole), jax.tree_util.tree_leaves(blocks)):
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-14)
