@@ -11,8 +11,9 @@ vector, the back colour), is not in the traced program at all.
 Layout, for speed on XLA:CPU (PERF_NOTES.md and ``benchmarks/``): vectors are
 structure-of-arrays, tuples (x, y, z) of (M,) arrays, so the geometry vectorises; colours are
 (M, 4) arrays built by broadcasting (weight[:, None] * rgba[None, :]), never by concatenating
-channels; and :func:`shade` evaluates the equation over blocks of vertices in a ``lax.scan``,
-so the per-light intermediates stay in cache instead of streaming through memory.
+channels; :func:`shade` evaluates the equation over blocks of vertices (:func:`blocked`),
+so the per-light intermediates stay in cache instead of streaming through memory; and lights
+of one key are evaluated as one ``vmap`` batch (:func:`light_groups`).
 """
 
 from __future__ import annotations
