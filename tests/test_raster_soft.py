@@ -193,3 +193,128 @@ def test_no_nan_gradients_in_degenerate_cases():
         return jnp.sum(interpolate(colp, fr) ** 2) + jnp.sum(fr.depth)
     g = jax.grad(hard_loss)(cp)
     assert np.all(np.isfinite(np.asarray(g))) and np.abs(np.asarray(g)).sum() > 0
+
+
+def _geometry_inputs(rng, n=4096):
+    """Per-entry inputs of the soft kernel's geometry, float64: outlines with a degenerate
+    (zero-length) closing edge and pixels inside, outside and on corners; triangles with
+    corners behind the eye, edge-on and zero-area ones."""
+    xs = [jnp.asarray(rng.uniform(-3, 3, n)) for _ in range(4)]
+    ys = [jnp.asarray(rng.uniform(-3, 3, n)) for _ in range(4)]
+    xs[3] = jnp.where(jnp.arange(n) % 3 == 0, xs[0], xs[3])  # 3-corner outlines repeat corner 0
+    ys[3] = jnp.where(jnp.arange(n) % 3 == 0, ys[0], ys[3])
+    orient = jnp.asarray(rng.choice([-1.0, 0.0, 1.0], n, p=[0.45, 0.1, 0.45]))
+    corners = [tuple(jnp.asarray(rng.uniform(-1.5, 1.5, n)) for _ in range(3)) + (jnp.asarray(rng.uniform(-0.3, 2.0, n)),)
+               for _ in range(3)]
+    x1, y1, z1, w1 = corners[1]
+    corners[1] = (jnp.where(jnp.arange(n) % 7 == 0, corners[0][0], x1), jnp.where(jnp.arange(n) % 7 == 0, corners[0][1], y1),
+                  z1, jnp.where(jnp.arange(n) % 7 == 0, corners[0][3], w1))  # zero area
+    px = jnp.asarray(rng.uniform(0, 16, n))
+    py = jnp.asarray(rng.uniform(0, 16, n))
+    return xs, ys, orient, corners, px, py
+
+
+def test_soft_geometry_derivatives_are_autodiffs():
+    """The hand-written derivatives of the per-entry geometry (outline distance by the
+    nearest edge alone, the barycentric chain written out, with their cotangents
+    materialised) equal autodiff of the plain formulas, forward and reverse, in float64."""
+    from jaxlight.raster import soft as S
+
+    with jax.enable_x64(True):
+        rng = np.random.default_rng(7)
+        xs, ys, orient, corners, px, py = _geometry_inputs(rng)
+        n = px.shape[0]
+        padded = jnp.arange(n) % 3 == 0  # corner 3 is corner 0 there (as near_polygons pads)
+        tx = [jnp.asarray(rng.normal(size=n)) for _ in range(8)]
+        tx[3], tx[7] = jnp.where(padded, tx[0], tx[3]), jnp.where(padded, tx[4], tx[7])
+
+        def fold(g):  # a padded corner 3's cotangent belongs to corner 0 (a tie splits it)
+            g = [list(c) for c in g]
+            for c in g:
+                c[0], c[3] = c[0] + jnp.where(padded, c[3], 0.0), jnp.where(padded, 0.0, c[3])
+            return g
+        np.testing.assert_array_equal(np.asarray(S.outline_distance(xs, ys, orient)),
+                                      np.asarray(S._outline_distance(xs, ys, orient)[0]))
+
+        def plain_dist(xs, ys):
+            # the minimum over edges as jnp.minimum has it (autodiff's reference)
+            d = None
+            inside = orient != 0
+            for k in range(4):
+                ax, ay, bx, by = xs[k], ys[k], xs[(k + 1) % 4], ys[(k + 1) % 4]
+                ex, ey = bx - ax, by - ay
+                ee = ex * ex + ey * ey
+                t = jnp.clip(jnp.where(ee > 0, -(ax * ex + ay * ey) / jnp.where(ee > 0, ee, 1.0), 0.0), 0, 1)
+                d2 = (ax + t * ex) ** 2 + (ay + t * ey) ** 2
+                d = d2 if d is None else jnp.minimum(d, d2)
+                inside = inside & (orient * (ex * -ay - ey * -ax) >= 0)
+            return jnp.where(inside, -d, d)
+
+        def custom_dist(xs, ys):
+            return S.outline_distance(xs, ys, orient)
+
+        for f in (plain_dist, custom_dist):
+            np.testing.assert_allclose(np.asarray(f(xs, ys)), np.asarray(plain_dist(xs, ys)), rtol=1e-13, atol=1e-13)
+        t_plain = jax.jvp(plain_dist, (xs, ys), (tx[:4], tx[4:]))[1]
+        t_custom = jax.jvp(custom_dist, (xs, ys), (tx[:4], tx[4:]))[1]
+        np.testing.assert_allclose(np.asarray(t_custom), np.asarray(t_plain), rtol=1e-10, atol=1e-10)
+        ct = jnp.asarray(rng.normal(size=n))
+        g_plain = fold(jax.grad(lambda a, b: jnp.sum(ct * plain_dist(a, b)), argnums=(0, 1))(xs, ys))
+        g_custom = fold(jax.grad(lambda a, b: jnp.sum(ct * custom_dist(a, b)), argnums=(0, 1))(xs, ys))
+        np.testing.assert_allclose(np.concatenate([np.asarray(v) for g in g_custom for v in g]),
+                                   np.concatenate([np.asarray(v) for g in g_plain for v in g]), rtol=1e-10, atol=1e-10)
+
+        def bary(f):
+            def out(corners):
+                bc, zw, wc = f(corners, px, py, 16, 16)
+                return jnp.stack(list(bc) + [zw, wc])
+            return out
+
+        plain, custom = bary(S._soft_barycentrics), bary(S.soft_barycentrics)
+        np.testing.assert_array_equal(np.asarray(custom(corners)), np.asarray(plain(corners)))
+        tc = [tuple(jnp.asarray(rng.normal(size=n)) for _ in range(4)) for _ in range(3)]
+        np.testing.assert_allclose(np.asarray(jax.jvp(custom, (corners,), (tc,))[1]),
+                                   np.asarray(jax.jvp(plain, (corners,), (tc,))[1]), rtol=1e-9, atol=1e-9)
+        ct = jnp.asarray(rng.normal(size=(5, n)))
+        g = [np.concatenate([np.asarray(v) for c in jax.grad(lambda c: jnp.sum(ct * f(c)))(corners) for v in c])
+             for f in (custom, plain)]
+        np.testing.assert_allclose(g[0], g[1], rtol=1e-9, atol=1e-9)
+        assert np.all(np.isfinite(g[0])) and np.abs(g[0]).max() > 1e-3
+
+
+def test_materialize_cotangent_is_the_identity_and_a_backward_boundary():
+    """materialize_cotangent changes no value or derivative, and its transpose is a
+    scatter in the compiled backward pass (the fusion boundary it exists for)."""
+    from jaxlight.raster._common import materialize_cotangent
+
+    x = jnp.linspace(0.0, 2.0, 96).reshape(8, 12)
+    f = lambda x: jnp.sum(jnp.cos(x) * materialize_cotangent(jnp.sin(x) * 3.0))
+    g = jax.grad(f)(x)
+    np.testing.assert_allclose(np.asarray(g), np.asarray(jax.grad(lambda x: jnp.sum(jnp.cos(x) * jnp.sin(x) * 3.0))(x)),
+                               rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(materialize_cotangent(x)), np.asarray(x))
+    assert " scatter(" in jax.jit(jax.grad(f)).lower(x).compile().as_text()
+
+
+def test_soft_forward_mode_matches_finite_differences():
+    """Forward mode (JVP; optimistix builds Jacobians with it) through the soft rasterizer
+    and its blend, against central differences in float64."""
+    with jax.enable_x64(True):
+        clip, tris, col = scene()
+        clip, tris, col = pad(clip.astype(np.float64), tris, col.astype(np.float64))
+        clip, tris, col = jnp.asarray(clip), jnp.asarray(tris), jnp.asarray(col)
+        sigma, gamma = 2e-2, 5e-2
+        wgt = jnp.asarray(np.random.default_rng(5).uniform(-1, 1, (H, W, 3)))
+
+        def loss(c):
+            fr = soft(c, tris, sigma)
+            img = blend_soft(interpolate(col, fr), fr, sigma, gamma, 0.3, znear=0.5, zfar=10.0)
+            return jnp.sum(wgt * img) + jnp.sum(soft_coverage(fr, sigma))
+
+        d = jnp.asarray(np.random.default_rng(6).normal(size=clip.shape)) * (jnp.arange(clip.shape[0]) < 9)[:, None]
+        t = float(jax.jit(lambda c, d: jax.jvp(loss, (c,), (d,))[1])(clip, d))
+        f = jax.jit(loss)
+        eps = 1e-6
+        fd = (float(f(clip + eps * d)) - float(f(clip - eps * d))) / (2 * eps)
+        assert abs(t) > 1e-3
+        np.testing.assert_allclose(t, fd, rtol=1e-5)

@@ -90,6 +90,18 @@ def materialize(tree):
     return jax.tree_util.tree_map(write, tree)
 
 
+def materialize_cotangent(x):
+    """x, unchanged; in the backward pass, its cotangent is written to memory once.
+
+    The identity as a gather of x's rows in order, so its transpose is a scatter of the
+    cotangent's rows (see :func:`materialize`: XLA:CPU does not fuse through it). Put it
+    on a tangent that several cheap tangents are computed from: transposed, the shared
+    cotangent is then formed once instead of recomputed inside each of their fusions.
+    """
+    rows = jnp.arange(x.shape[0], dtype=jnp.int32)
+    return x.at[rows].get(indices_are_sorted=True, unique_indices=True)
+
+
 def tiles_to_image(per_tile, ntx, nty, ts, width, height):
     """(ntiles, ts*ts, ...) in window orientation -> (H, W, ...) image, row 0 = top."""
     rest = per_tile.shape[2:]

@@ -97,14 +97,24 @@ def interpolate(
     return jnp.where((fragments.face_id >= 0)[..., None], out, bg)
 
 
+def barycentric_components(fragments) -> list:
+    """The three barycentrics of every fragment, (H, W[, K]) each, 0 where there is no face.
+
+    Split with ``jnp.split`` rather than indexed: its transpose is one concatenation, where
+    three slices transpose to three zero-padded full-size arrays that are then summed (soft
+    fragments at 512², K = 8: six (H, W, K, 3) fusions of 30-40 ms in the backward pass)."""
+    hit = fragments.face_id >= 0
+    return [jnp.where(hit, x[..., 0], 0.0) for x in jnp.split(fragments.bary, 3, axis=-1)]
+
+
 def _interpolate_soa(attr, fragments, flat, provoking):
     f = jnp.maximum(fragments.face_id, 0)
     if flat:
         (vals,) = _corner_columns(attr, fragments.triangles, f, (2 if provoking == "LAST" else 0,))
         return jnp.stack(vals, axis=-1)
     cols = _corner_columns(attr, fragments.triangles, f)
-    b = jnp.where((fragments.face_id >= 0)[..., None], fragments.bary, 0.0).astype(attr.dtype)
-    bk = [b[..., k] for k in range(3)]
+    bk = barycentric_components(fragments)
+    bk = [x.astype(attr.dtype) for x in bk]
     C = attr.shape[-1]
     return jnp.stack([bk[0] * cols[0][c] + bk[1] * cols[1][c] + bk[2] * cols[2][c] for c in range(C)], axis=-1)
 

@@ -17,7 +17,12 @@ barycentrics are always with respect to the original corners (2-D homogeneous fo
 Scaling: candidates come from screen tiles exactly as in hard mode; there is no
 pixels x faces array.  The selection (which K faces) is discrete and computed without
 gradients; distances, barycentrics and depths of the K selected faces are then recomputed
-differentiably per pixel, so gradients w.r.t. clip-space positions flow through them.
+differentiably per pixel, so gradients w.r.t. clip-space positions flow through them. Those
+per-(pixel, k) derivatives are written out as custom JVPs (:func:`outline_distance`,
+:func:`soft_barycentrics`) whose backward pass forms each shared cotangent once: autodiff's
+own transpose recomputed the chain, reading some 30 arrays of H·W·K entries, inside each of
+the twenty corner cotangents' fusions (20k faces at 512², K = 8: forward+backward 1010 ->
+690 ms, same process).
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from ._common import Capacity, bary_soa, check_capacities, face_flags, raise_on_overflow, gather_corners, homogeneous_bary, zw_soa, is_traced, materialize, norm_enum, pixel_centres, tiles_to_image
+from ._common import Capacity, materialize_cotangent, bary_soa, check_capacities, face_flags, raise_on_overflow, gather_corners, homogeneous_bary, zw_soa, is_traced, materialize, norm_enum, pixel_centres, tiles_to_image
 from .binning import gather_classes, make_pairs, plan_from_counts, tile_counts, tile_grid, tile_ranges
 from .fragments import RasterPlan, SoftFragments
 
@@ -138,6 +143,129 @@ def polygon_signed_dist2(px, py, win, orient):
     dmin = jnp.min(d2, axis=-1)
     inside = jnp.all(side >= 0, axis=-1) & (orient != 0)
     return jnp.where(inside, -dmin, dmin), inside
+
+
+def _outline_distance(xs, ys, orient):
+    """:func:`outline_distance` and what its derivative needs: the sign (-1 inside), and
+    for the nearest edge e (from corner e to corner e + 1) its index, the parameter t of
+    the nearest point on it and the vector q from that point to the pixel."""
+    inside = orient != 0
+    for k in range(4):
+        ax, ay, bx, by = xs[k], ys[k], xs[(k + 1) % 4], ys[(k + 1) % 4]
+        ex, ey = bx - ax, by - ay
+        ee = ex * ex + ey * ey
+        pos = ee > 0
+        t = jnp.where(pos, -(ax * ex + ay * ey) / jnp.where(pos, ee, 1.0), 0.0)
+        t = jnp.clip(t, 0.0, 1.0)
+        qx, qy = -ax - t * ex, -ay - t * ey
+        d2 = qx * qx + qy * qy
+        if k == 0:
+            dmin, edge, t_e, qx_e, qy_e = d2, jnp.zeros(d2.shape, jnp.int32), t, qx, qy
+        else:
+            nearer = d2 < dmin
+            dmin = jnp.where(nearer, d2, dmin)
+            edge = jnp.where(nearer, k, edge)
+            t_e, qx_e, qy_e = (jnp.where(nearer, new, old) for new, old in ((t, t_e), (qx, qx_e), (qy, qy_e)))
+        inside = inside & (orient * (ex * -ay - ey * -ax) >= 0)
+    sign = jnp.where(inside, -1.0, 1.0).astype(dmin.dtype)
+    return sign * dmin, (sign, edge, t_e, qx_e, qy_e)
+
+
+@jax.custom_jvp
+def outline_distance(xs, ys, orient):
+    """Signed squared distance (pixels²) from the pixel to a 4-corner outline whose corners
+    (xs[k], ys[k]) are relative to the pixel centre; negative inside.
+
+    d² = min_e |q_e|², q_e = -(a + t_e (b - a)) the pixel minus the nearest point of edge
+    e = (a, b), t_e in [0, 1]. Its derivative is the nearest edge's alone, with t held
+    (envelope theorem: t is optimal or at a bound): dd² = -2 q · ((1 - t) da + t db). As a
+    custom JVP, the backward pass reads four per-entry arrays (sign·q, t, e) per corner
+    cotangent instead of autodiff's residuals of all four edges."""
+    return _outline_distance(xs, ys, orient)[0]
+
+
+@outline_distance.defjvp
+def _outline_distance_jvp(primals, tangents):
+    xs, ys, orient = primals
+    dxs, dys, _ = tangents
+    d, (sign, edge, t, qx, qy) = _outline_distance(xs, ys, orient)
+    nxt = (edge + 1) % 4
+    wa, wb = -2.0 * sign * (1.0 - t), -2.0 * sign * t
+    dd = 0.0
+    for k in range(4):
+        w = jnp.where(edge == k, wa, 0.0) + jnp.where(nxt == k, wb, 0.0)
+        dd = dd + w * (qx * dxs[k] + qy * dys[k])
+    return d, materialize_cotangent(dd)
+
+
+def _soft_barycentrics(corners, px, py, width, height):
+    b, _ = bary_soa(corners, px, py, width, height)
+    bc = [jnp.maximum(bk, 0.0) for bk in b]
+    ssum = jnp.maximum(bc[0] + bc[1] + bc[2], 1e-5)
+    bc = [bk / ssum for bk in bc]
+    zw, wc = zw_soa(corners, bc)
+    return bc, zw, wc
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(3, 4))
+def soft_barycentrics(corners, px, py, width: int, height: int):
+    """The clamped, renormalised perspective-correct barycentrics of the pixel centre
+    (px, py) in the triangle with clip-space corners ``corners`` (3 tuples (x, y, z, w)),
+    and the window depth z_w and clip w of that point (see :func:`bary_soa`, :func:`zw_soa`):
+
+        u_j = (x_j + w_j) W/2 - px w_j,  v_j = (y_j + w_j) H/2 - py w_j
+        a_k = u_{k+1} v_{k+2} - u_{k+2} v_{k+1},  b_k = a_k / Σ a
+        β_k = max(b_k, 0) / max(Σ max(b, 0), 1e-5)
+        w_c = Σ β_k w_k,  z_w = (Σ β_k z_k / w_c + 1) / 2
+
+    The derivative is the same chain written out (custom JVP), with the cotangent of the
+    three a_k written once in the backward pass (:func:`materialize_cotangent`): the twelve
+    corner cotangents are then cheap functions of it, where autodiff's transpose recomputed
+    the whole chain inside each of their fusions."""
+    return _soft_barycentrics(corners, px, py, width, height)
+
+
+def _max0_jvp(x, dx, floor=0.0):
+    """The tangent of max(x, floor) as jnp.maximum has it (half on a tie)."""
+    return dx * jnp.where(x > floor, 1.0, jnp.where(x == floor, 0.5, 0.0)).astype(dx.dtype)
+
+
+@soft_barycentrics.defjvp
+def _soft_barycentrics_jvp(width, height, primals, tangents):
+    corners, px, py = primals
+    dcorners = tangents[0]
+    sx, sy = width / 2, height / 2
+    u = [(x + w) * sx - px * w for (x, y, z, w) in corners]
+    v = [(y + w) * sy - py * w for (x, y, z, w) in corners]
+    a = [u[(k + 1) % 3] * v[(k + 2) % 3] - u[(k + 2) % 3] * v[(k + 1) % 3] for k in range(3)]
+    s = a[0] + a[1] + a[2]
+    ok = (s != 0) & jnp.isfinite(s)
+    inv = jnp.where(ok, 1.0 / jnp.where(ok, s, 1.0), 0.0)
+    b = [ak * inv for ak in a]
+    bc = [jnp.maximum(bk, 0.0) for bk in b]
+    total = bc[0] + bc[1] + bc[2]
+    ssum = jnp.maximum(total, 1e-5)
+    beta = [bk / ssum for bk in bc]
+    zc = sum(bk * c[2] for bk, c in zip(beta, corners))
+    wc = sum(bk * c[3] for bk, c in zip(beta, corners))
+    okw = wc != 0
+    inv_w = jnp.where(okw, 1.0 / jnp.where(okw, wc, 1.0), 0.0)
+    zw = jnp.where(okw, (zc * inv_w + 1.0) * 0.5, 1.0)
+
+    du = [sx * dx + (sx - px) * dw for (dx, dy, dz, dw) in dcorners]
+    dv = [sy * dy + (sy - py) * dw for (dx, dy, dz, dw) in dcorners]
+    da = [du[(k + 1) % 3] * v[(k + 2) % 3] + u[(k + 1) % 3] * dv[(k + 2) % 3]
+          - du[(k + 2) % 3] * v[(k + 1) % 3] - u[(k + 2) % 3] * dv[(k + 1) % 3] for k in range(3)]
+    da = [materialize_cotangent(x) for x in da]
+    ds = da[0] + da[1] + da[2]
+    db = [inv * (dak - bk * ds) for dak, bk in zip(da, b)]
+    dbc = [_max0_jvp(bk, dbk) for bk, dbk in zip(b, db)]
+    dssum = _max0_jvp(total, dbc[0] + dbc[1] + dbc[2], 1e-5)
+    dbeta = [(dbk - bk * dssum) / ssum for dbk, bk in zip(dbc, beta)]
+    dzc = sum(dbk * c[2] + bk * dc[2] for dbk, bk, c, dc in zip(dbeta, beta, corners, dcorners))
+    dwc = sum(dbk * c[3] + bk * dc[3] for dbk, bk, c, dc in zip(dbeta, beta, corners, dcorners))
+    dzw = 0.5 * inv_w * (dzc - zc * inv_w * dwc)
+    return (beta, zw, wc), (dbeta, dzw, dwc)
 
 
 def _soft_depth_plane(win):
@@ -288,28 +416,12 @@ def _soft_kernel(clip, triangles, width, height, K, blur_radius, flags, plan: Ra
     px, py = px[..., None].astype(clip.dtype), py[..., None].astype(clip.dtype)
     xs = [pwin[:, k, 0][f] - px for k in range(4)]
     ys = [pwin[:, k, 1][f] - py for k in range(4)]
-    dmin, inside = None, orient != 0
-    for k in range(4):
-        ax, ay, bx, by = xs[k], ys[k], xs[(k + 1) % 4], ys[(k + 1) % 4]
-        ex, ey = bx - ax, by - ay
-        ee = ex * ex + ey * ey
-        pos = ee > 0
-        t = jnp.where(pos, -(ax * ex + ay * ey) / jnp.where(pos, ee, 1.0), 0.0)
-        t = jnp.clip(t, 0.0, 1.0)
-        qx, qy = -ax - t * ex, -ay - t * ey
-        d2 = qx * qx + qy * qy
-        dmin = d2 if dmin is None else jnp.minimum(dmin, d2)
-        inside = inside & (orient * (ex * -ay - ey * -ax) >= 0)
-    dist = jnp.where(inside, -dmin, dmin) * (ndc * ndc)
-    b, ok = bary_soa(corners, px, py, width, height)
-    bc = [jnp.maximum(bk, 0.0) for bk in b]
-    ssum = jnp.maximum(bc[0] + bc[1] + bc[2], 1e-5)
-    bc = [bk / ssum for bk in bc]
-    zw, wc = zw_soa(corners, bc)
+    dist = outline_distance(xs, ys, orient) * (ndc * ndc)
+    bc, zw, wc = soft_barycentrics(corners, px, py, width, height)
     neg = -jnp.ones_like(dist)
     return SoftFragments(
         face_id=face_id,
-        bary=jnp.where(hit[..., None], jnp.stack(bc, axis=-1), -1.0),
+        bary=jnp.stack([jnp.where(hit, b, -1.0) for b in bc], axis=-1),
         dist=jnp.where(hit, dist, neg),
         zbuf=jnp.where(hit, wc, neg),
         depth=jnp.where(hit & (wc > 0), zw, neg),
