@@ -41,6 +41,7 @@ from .fragments import RasterPlan, SoftFragments
 
 CULL_MODES = ("FRONT", "BACK", "FRONT_AND_BACK")
 FRONT_FACES = ("CCW", "CW")
+TILE_SPLIT = 2
 
 
 def default_blur_radius(sigma: float) -> float:
@@ -398,7 +399,12 @@ def _soft_kernel(clip, triangles, width, height, K, blur_radius, flags, plan: Ra
     tables, plane = materialize(({k: prims[k] for k in ("win", "orient", "valid")}, plane))
     ids = jnp.full((ntiles, ts * ts, K), -1, jnp.int32)
     for tiles, cand in classes:
-        ids = ids.at[tiles].set(_soft_tiles(tables, plane, tiles, cand, ntx, ts, K, r2_px))
+        # in halves, as in hard mode: independent, so each core takes one (XLA:CPU runs a
+        # fusion, and the top-k custom call, on one thread)
+        parts = TILE_SPLIT if tiles.shape[0] >= 2 * TILE_SPLIT else 1
+        cuts = [tiles.shape[0] * i // parts for i in range(parts + 1)]
+        for a, b in zip(cuts, cuts[1:]):
+            ids = ids.at[tiles[a:b]].set(_soft_tiles(tables, plane, tiles[a:b], cand[a:b], ntx, ts, K, r2_px))
     face_id = tiles_to_image(ids, ntx, nty, ts, width, height)  # (H,W,K)
     face_id, overflow = check_capacities(face_id, (total, excess, unassigned), _capacities(plan), on_device)
 
