@@ -100,20 +100,23 @@ def shade_fragments(shaded: Shaded, fragments, state: LightingState, settings: R
                     *, front_facing=None, clip=None):
     """Per-pixel (or per-candidate) colours from per-vertex colours: interpolate smooth or
     flat (provoking vertex), pick the back colour on back-facing fragments, add the secondary
-    colour after interpolation (separate specular), clamp when ``clamp_fragment_color`` (the
+    colour (separate specular; the sum interpolated at once, which is the same), clamp when ``clamp_fragment_color`` (the
     colour sum too: Mesa and the spec clamp it only there). ``clip``: the clip-space
     positions of hard fragments, to interpolate from (:func:`jaxlight.raster.interpolate`)."""
     flat = state.shade_model == "FLAT"
     kw = dict(flat=flat, provoking=settings.provoking_vertex, clip=clip)
 
     def colour(primary, secondary):
-        c = raster.interpolate(primary, fragments, **kw)
-        if secondary is not None:  # the colour sum (GL 2.1 §3.9), clamped below with the fragment
-            c = c + raster.interpolate(secondary, fragments, **kw)
-        return c
+        # The colour sum (GL 2.1 §3.9), clamped below with the fragment. Interpolation is
+        # linear (the same barycentrics, or the same provoking vertex, for both colours), so
+        # the sum is interpolated once: equal up to rounding, one interpolation instead of two.
+        return raster.interpolate(primary if secondary is None else primary + secondary, fragments, **kw)
 
     front = colour(shaded.front, shaded.front_secondary)
-    if shaded.back is shaded.front and shaded.back_secondary is shaded.front_secondary:
+    two_sided = state.lighting and state.light_model.two_side  # static; else back = front (GL)
+    if not two_sided or (shaded.back is shaded.front and shaded.back_secondary is shaded.front_secondary):
+        # (after a jit the two are distinct arrays with equal values: interpolating both
+        # and selecting by facing cost a second interpolation and its backward pass)
         c = front
     else:
         back = colour(shaded.back, shaded.back_secondary)
