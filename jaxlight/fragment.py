@@ -97,7 +97,7 @@ def colour_sum(shaded: Shaded, front_facing: Bool[Array, "F"] | None, clamp_frag
         c = front
     else:
         c = jnp.where(front_facing[..., None], front, total(shaded.back, shaded.back_secondary))
-    return jnp.clip(c, 0, 1) if clamp_fragment_color else c
+    return safe.clamp01(c) if clamp_fragment_color else c
 
 
 def _flat(x, channels):

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from . import raster, transform
+from . import raster, safe, transform
 from .features import Features, features_of
 from .fragment import shade_per_fragment
 from .xla import top_level_jit
@@ -123,7 +123,7 @@ def shade_fragments(shaded: Shaded, fragments, state: LightingState, settings: R
         ff = fragments.front_facing if front_facing is None else front_facing
         c = jnp.where(ff[..., None], front, back)
     if settings.clamp_fragment_color:
-        c = jnp.clip(c, 0, 1)
+        c = safe.clamp01(c)  # jnp.clip: a divide per element in its derivative
     return c
 
 
