@@ -32,6 +32,13 @@ def _corner_columns(attr, triangles, f, corners=(0, 1, 2)):
     C = attr.shape[-1]
     if attr.ndim == 3:
         return [[attr[:, k, c][f] for c in range(C)] for k in corners]
+    if 2 * triangles.shape[0] <= f.size:
+        # the corners' values per face first (written once: see materialize), then one gather
+        # by face per value, instead of a gather of the vertex index and one by vertex (soft
+        # fragments, 20k faces at 512², K = 8: forward 150 -> 132 ms); only where the faces
+        # are fewer than the fragments, since the table costs a gather per face corner
+        table = materialize([[attr[:, c][triangles[:, k]] for c in range(C)] for k in corners])
+        return [[col[f] for col in corner] for corner in table]
     out = []
     for k in corners:
         v = triangles[:, k][f]

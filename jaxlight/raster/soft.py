@@ -417,7 +417,12 @@ def _soft_kernel(clip, triangles, width, height, K, blur_radius, flags, plan: Ra
     # structure of arrays: one gather of a (N,) / (M,) column per scalar (and one scatter-add
     # of a (H,W,K) cotangent per scalar in the backward pass); a row gather of a packed
     # (M, 20) table (and its row scatter-add) is several times slower on XLA:CPU
-    corners = gather_corners(clip, triangles, f)
+    if 2 * triangles.shape[0] <= f.size:
+        # the corners per face first (written once), so each entry gathers by its face alone
+        table = materialize([tuple(clip[:, c][triangles[:, k]] for c in range(4)) for k in range(3)])
+        corners = [tuple(col[f] for col in corner) for corner in table]
+    else:
+        corners = gather_corners(clip, triangles, f)
     px, py = pixel_centres(width, height)
     px, py = px[..., None].astype(clip.dtype), py[..., None].astype(clip.dtype)
     xs = [pwin[:, k, 0][f] - px for k in range(4)]
