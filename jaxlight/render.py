@@ -97,34 +97,39 @@ def rasterize_scene(scene: Scene, mode: Literal["hard", "soft"] = "hard", soft: 
 
 
 def shade_fragments(shaded: Shaded, fragments, state: LightingState, settings: RenderSettings,
-                    *, front_facing=None, clip=None):
+                    *, front_facing=None, clip=None, channels: bool = False):
     """Per-pixel (or per-candidate) colours from per-vertex colours: interpolate smooth or
     flat (provoking vertex), pick the back colour on back-facing fragments, add the secondary
-    colour (separate specular; the sum interpolated at once, which is the same), clamp when ``clamp_fragment_color`` (the
-    colour sum too: Mesa and the spec clamp it only there). ``clip``: the clip-space
-    positions of hard fragments, to interpolate from (:func:`jaxlight.raster.interpolate`)."""
+    colour (separate specular; the sum is interpolated at once, which is the same by
+    linearity), clamp when ``clamp_fragment_color`` (the colour sum too: Mesa and the spec
+    clamp it only there). ``clip``: the clip-space positions of hard fragments, to
+    interpolate from (:func:`jaxlight.raster.interpolate`). ``channels=True`` returns the
+    list of the 4 channels, (H, W[, K]) each (:func:`jaxlight.raster.interpolate_channels`;
+    not with ``clip``), instead of their stack."""
     flat = state.shade_model == "FLAT"
-    kw = dict(flat=flat, provoking=settings.provoking_vertex, clip=clip)
+    if channels and clip is not None:
+        raise ValueError("shade_fragments(channels=True) does not take clip=")
 
     def colour(primary, secondary):
         # The colour sum (GL 2.1 §3.9), clamped below with the fragment. Interpolation is
         # linear (the same barycentrics, or the same provoking vertex, for both colours), so
         # the sum is interpolated once: equal up to rounding, one interpolation instead of two.
-        return raster.interpolate(primary if secondary is None else primary + secondary, fragments, **kw)
+        attr = primary if secondary is None else primary + secondary
+        if channels:
+            return raster.interpolate_channels(attr, fragments, flat=flat, provoking=settings.provoking_vertex)
+        return [raster.interpolate(attr, fragments, flat=flat, provoking=settings.provoking_vertex, clip=clip)]
 
-    front = colour(shaded.front, shaded.front_secondary)
+    c = colour(shaded.front, shaded.front_secondary)
     two_sided = state.lighting and state.light_model.two_side  # static; else back = front (GL)
-    if not two_sided or (shaded.back is shaded.front and shaded.back_secondary is shaded.front_secondary):
-        # (after a jit the two are distinct arrays with equal values: interpolating both
-        # and selecting by facing cost a second interpolation and its backward pass)
-        c = front
-    else:
+    if two_sided and not (shaded.back is shaded.front and shaded.back_secondary is shaded.front_secondary):
+        # (without two-sided lighting the back colour is the front one: after a jit the two
+        # are distinct arrays, and interpolating both cost a second interpolation)
         back = colour(shaded.back, shaded.back_secondary)
         ff = fragments.front_facing if front_facing is None else front_facing
-        c = jnp.where(ff[..., None], front, back)
+        c = [jnp.where(ff if channels else ff[..., None], f, b) for f, b in zip(c, back)]
     if settings.clamp_fragment_color:
-        c = safe.clamp01(c)  # jnp.clip: a divide per element in its derivative
-    return c
+        c = [safe.clamp01(x) for x in c]  # jnp.clip: a divide per element in its derivative
+    return c if channels else c[0]
 
 
 SHADINGS = ("PER_VERTEX", "PER_FRAGMENT")
@@ -153,12 +158,14 @@ def _render(features: Features, scene: Scene, fragments, mode: str, soft: SoftSe
                                spot_antialias=spot_antialias)
     else:
         shaded = _shade_vertices(features, scene.state, cam.modelview, P, N, C)
+        # soft: channel by channel into the blend (no (H, W, K, 4) array)
         c = shade_fragments(shaded, fragments, scene.state, settings, front_facing=ff,
-                            clip=clip if mode == "hard" else None)
+                            clip=clip if mode == "hard" else None, channels=mode == "soft")
     if mode == "hard":
         return raster.blend(c, fragments, background=background)
-    return raster.blend_soft(c, fragments, sigma=soft.sigma, gamma=soft.gamma, background=background,
-                             znear=soft.znear, zfar=soft.zfar)
+    blend = raster.blend_soft_channels if isinstance(c, list) else raster.blend_soft
+    return blend(c, fragments, sigma=soft.sigma, gamma=soft.gamma, background=background,
+                 znear=soft.znear, zfar=soft.zfar)
 
 
 def render(scene: Scene, mode: Literal["hard", "soft"] = "hard", soft: SoftSettings = SoftSettings(), *,

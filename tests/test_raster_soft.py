@@ -318,3 +318,29 @@ def test_soft_forward_mode_matches_finite_differences():
         fd = (float(f(clip + eps * d)) - float(f(clip - eps * d))) / (2 * eps)
         assert abs(t) > 1e-3
         np.testing.assert_allclose(t, fd, rtol=1e-5)
+
+
+def test_channel_by_channel_equals_stacked():
+    """interpolate_channels / blend_soft_channels (what render's soft path uses) give what
+    interpolate / blend_soft give, values and gradients."""
+    from jaxlight.raster import blend_soft_channels, interpolate_channels
+
+    clip, tris, col = scene()
+    clip, tris, col = (jnp.asarray(x) for x in pad(clip, tris, col))
+    fr = soft(clip, tris, 1e-3)
+    for flat in (False, True):
+        stacked = interpolate(col, fr, flat=flat, background=0.25)
+        chans = interpolate_channels(col, fr, flat=flat, background=0.25)
+        np.testing.assert_array_equal(np.asarray(jnp.stack(chans, -1)), np.asarray(stacked))
+
+    def both(c):
+        a = blend_soft(interpolate(c, fr), fr, 1e-3, 1e-2, 0.3)
+        b = blend_soft_channels(interpolate_channels(c, fr), fr, 1e-3, 1e-2, 0.3)
+        return a, b
+
+    a, b = both(col)
+    np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-6, atol=1e-7)
+    w = jnp.asarray(np.random.default_rng(8).normal(size=a.shape).astype(f32))
+    ga = jax.grad(lambda c: jnp.sum(w * both(c)[0]))(col)
+    gb = jax.grad(lambda c: jnp.sum(w * both(c)[1]))(col)
+    np.testing.assert_allclose(np.asarray(gb), np.asarray(ga), rtol=1e-5, atol=1e-6)

@@ -14,8 +14,8 @@ nothing of size pixels x faces is ever built, forward or backward.
 from ._common import CapacityError
 from .fragments import Fragments, RasterPlan, SoftFragments
 from .hard import plan_rasterize, rasterize
-from .shading import blend, interpolate, select_facing
-from .soft import blend_soft, default_blur_radius, plan_rasterize_soft, rasterize_soft, soft_coverage
+from .shading import blend, interpolate, interpolate_channels, select_facing
+from .soft import blend_soft, blend_soft_channels, default_blur_radius, plan_rasterize_soft, rasterize_soft, soft_coverage
 
 __all__ = [
     "CapacityError",
@@ -27,9 +27,11 @@ __all__ = [
     "rasterize_soft",
     "plan_rasterize_soft",
     "interpolate",
+    "interpolate_channels",
     "select_facing",
     "blend",
     "blend_soft",
+    "blend_soft_channels",
     "soft_coverage",
     "default_blur_radius",
 ]

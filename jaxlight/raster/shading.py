@@ -97,7 +97,8 @@ def interpolate(
     if clip is not None and not flat and 2 * fragments.triangles.shape[0] <= fragments.face_id.size:
         out = _interpolate_from_clip(attr, fragments.bary, jnp.asarray(clip), fragments)
     elif attr.shape[-1] <= _SOA_MAX_CHANNELS:
-        out = _interpolate_soa(attr, fragments, flat, provoking)
+        return jnp.stack(interpolate_channels(attr, fragments, flat=flat, provoking=provoking,
+                                              background=background), axis=-1)
     else:
         out = _interpolate_rows(attr, fragments, flat, provoking)
     bg = jnp.broadcast_to(jnp.asarray(background, out.dtype), out.shape[-1:])
@@ -114,16 +115,24 @@ def barycentric_components(fragments) -> list:
     return [jnp.where(hit, x[..., 0], 0.0) for x in jnp.split(fragments.bary, 3, axis=-1)]
 
 
-def _interpolate_soa(attr, fragments, flat, provoking):
+def interpolate_channels(attr, fragments, *, flat: bool = False, provoking: str = "LAST", background=0.0) -> list:
+    """:func:`interpolate` (without ``clip``) as a list of its C channels, (H, W[, K]) each:
+    what it stacks. Consumers that work channel by channel (the soft blend) take these and
+    skip the (..., C) array, whose stacking and (in the backward pass) unstacking XLA:CPU
+    runs as passes of their own."""
+    provoking = norm_enum(provoking, PROVOKING, "provoking")
+    attr = jnp.asarray(attr)
+    _check_attr(attr, fragments.triangles)
     f = jnp.maximum(fragments.face_id, 0)
     if flat:
-        (vals,) = _corner_columns(attr, fragments.triangles, f, (2 if provoking == "LAST" else 0,))
-        return jnp.stack(vals, axis=-1)
-    cols = _corner_columns(attr, fragments.triangles, f)
-    bk = barycentric_components(fragments)
-    bk = [x.astype(attr.dtype) for x in bk]
-    C = attr.shape[-1]
-    return jnp.stack([bk[0] * cols[0][c] + bk[1] * cols[1][c] + bk[2] * cols[2][c] for c in range(C)], axis=-1)
+        (out,) = _corner_columns(attr, fragments.triangles, f, (2 if provoking == "LAST" else 0,))
+    else:
+        cols = _corner_columns(attr, fragments.triangles, f)
+        bk = [x.astype(attr.dtype) for x in barycentric_components(fragments)]
+        out = [bk[0] * cols[0][c] + bk[1] * cols[1][c] + bk[2] * cols[2][c] for c in range(attr.shape[-1])]
+    bg = jnp.broadcast_to(jnp.asarray(background, attr.dtype), attr.shape[-1:])
+    hit = fragments.face_id >= 0
+    return [jnp.where(hit, x, bg[c]) for c, x in enumerate(out)]
 
 
 @jax.custom_jvp
@@ -141,7 +150,7 @@ def _interpolate_from_clip_jvp(primals, tangents):
     def by_bary(a, b):
         fr = eqx.tree_at(lambda f: f.bary, fragments, b)
         if a.shape[-1] <= _SOA_MAX_CHANNELS:
-            return _interpolate_soa(a, fr, False, "LAST")
+            return jnp.stack(interpolate_channels(a, fr), axis=-1)
         return _interpolate_rows(a, fr, False, "LAST")
 
     return jax.jvp(by_bary, (attr, bary), (d_attr, d_bary))

@@ -514,15 +514,36 @@ def blend_soft(
     :func:`soft_coverage`.  As sigma, gamma -> 0 this tends to the hard image: the
     nearest covering face's colour, background elsewhere.
     """
+    colors = jnp.asarray(colors)
+    return blend_soft_channels([colors[..., c] for c in range(colors.shape[-1])], fragments, sigma, gamma,
+                               background, znear=znear, zfar=zfar, eps=eps)
+
+
+def blend_soft_channels(
+    colors: list,
+    fragments: SoftFragments,
+    sigma: float = 1e-4,
+    gamma: float = 1e-4,
+    background=0.0,
+    *,
+    znear: float = 1.0,
+    zfar: float = 100.0,
+    eps: float = 1e-10,
+) -> Float[Array, "H W C"]:
+    """:func:`blend_soft` with the colours given channel by channel, (H, W, K) each (as
+    :func:`~jaxlight.raster.interpolate_channels` gives them): each channel's sum over the K
+    candidates is then a contiguous reduction, and no (H, W, K, C) array is formed."""
     mask = fragments.face_id >= 0
     prob = jnp.where(mask, jax.nn.sigmoid(-fragments.dist / sigma), 0.0)
     zinv = jnp.where(mask, (zfar - fragments.zbuf) / (zfar - znear), 0.0)
-    m = jnp.maximum(jnp.max(zinv, axis=-1, keepdims=True), eps)
-    wts = prob * jnp.exp((zinv - m) / gamma)
+    m = jnp.maximum(jnp.max(zinv, axis=-1), eps)
+    wts = prob * jnp.exp((zinv - m[..., None]) / gamma)
     delta = jnp.maximum(jnp.exp((eps - m) / gamma), eps)
-    bg = jnp.broadcast_to(jnp.asarray(background, colors.dtype), colors.shape[-1:])
-    num = jnp.sum(wts[..., None] * jnp.where(mask[..., None], colors, 0.0), axis=-2) + delta * bg
-    return num / (jnp.sum(wts, axis=-1, keepdims=True) + delta)
+    dtype = jnp.result_type(*colors)
+    bg = jnp.broadcast_to(jnp.asarray(background, dtype), (len(colors),))
+    den = jnp.sum(wts, axis=-1) + delta
+    return jnp.stack([(jnp.sum(wts * jnp.where(mask, c, 0.0), axis=-1) + delta * bg[i]) / den
+                      for i, c in enumerate(colors)], axis=-1)
 
 
 def soft_coverage(fragments: SoftFragments, sigma: float = 1e-4) -> Float[Array, "H W"]:
