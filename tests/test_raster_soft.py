@@ -344,3 +344,28 @@ def test_channel_by_channel_equals_stacked():
     ga = jax.grad(lambda c: jnp.sum(w * both(c)[0]))(col)
     gb = jax.grad(lambda c: jnp.sum(w * both(c)[1]))(col)
     np.testing.assert_allclose(np.asarray(gb), np.asarray(ga), rtol=1e-5, atol=1e-6)
+
+
+def test_sorting_network_orders_as_top_k():
+    """The candidates of a tile with no more faces than K are sorted by a network of selects
+    (soft.sort_candidates): a sorting network for every n up to 16 (0-1 principle,
+    exhaustive to n = 10), and the same order as lax.top_k, ties and empty (-inf) keys
+    included."""
+    from jaxlight.raster.soft import _merge_sort_network, sort_candidates
+
+    for n in range(1, 17):
+        net = _merge_sort_network(n)
+        bits = range(1 << n) if n <= 10 else np.random.default_rng(n).integers(0, 1 << n, 2000)
+        for b in bits:
+            x = [(int(b) >> i) & 1 for i in range(n)]
+            for i, j in net:
+                if x[j] > x[i]:
+                    x[i], x[j] = x[j], x[i]
+            assert all(x[i] >= x[i + 1] for i in range(n - 1)), (n, b)
+    rng = np.random.default_rng(1)
+    for n in (1, 3, 8, 13, 16):
+        k = rng.integers(0, 4, (n, 300)).astype(f32)
+        k[k == 0] = -np.inf
+        _, ids = sort_candidates([jnp.asarray(r) for r in k], [jnp.full(300, 10 * j) for j in range(n)])
+        _, slot = jax.lax.top_k(jnp.asarray(k.T), n)
+        np.testing.assert_array_equal(np.stack([np.asarray(i) for i in ids], -1), 10 * np.asarray(slot))

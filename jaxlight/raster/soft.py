@@ -42,6 +42,7 @@ from .fragments import RasterPlan, SoftFragments
 CULL_MODES = ("FRONT", "BACK", "FRONT_AND_BACK")
 FRONT_FACES = ("CCW", "CW")
 TILE_SPLIT = 2
+SORT_NETWORK_MAX = 16  # candidates per tile sorted by a network of selects (16: 63 pairs)
 
 
 def default_blur_radius(sigma: float) -> float:
@@ -317,13 +318,49 @@ def _soft_tiles(prims, plane, tiles, cand, ntx, ts, K, r2_px):
     z = zt[..., None] + pl["zx"][..., None] * di + pl["zy"][..., None] * dj
     ok = valid[..., None] & (inside | (dmin < r2_px)) & (z >= 0) & (z <= 1)
     key = jnp.where(ok, -z, -jnp.inf)  # (T,F,P)
+    if F <= K and F <= SORT_NETWORK_MAX:
+        # every candidate is kept: sort them (XLA:CPU runs top_k with k = n as a general
+        # sort, ~50 ns an element: 2k faces at 1024², 390 of 1090 profile-ms)
+        keys, ids = sort_candidates([key[:, j] for j in range(F)], [jnp.broadcast_to(cand[:, j, None], key.shape[::2])
+                                                                      for j in range(F)])
+        ids = [jnp.where(k > -jnp.inf, i, -1) for k, i in zip(keys, ids)]
+        ids += [jnp.full(key.shape[::2], -1, cand.dtype)] * (K - F)
+        return jnp.stack(ids, axis=-1)  # (T,P,K)
     key = jnp.swapaxes(key, 1, 2)  # (T,P,F) for top_k
-    if F < K:
-        key = jnp.concatenate([key, jnp.full((T, ts * ts, K - F), -jnp.inf, key.dtype)], axis=-1)
-        cand = jnp.concatenate([cand, jnp.full((T, K - F), -1, cand.dtype)], axis=-1)
     vals, slot = jax.lax.top_k(key, K)  # (T,P,K)
     ids = jnp.take_along_axis(cand[:, None, :], slot, axis=-1)
     return jnp.where(vals > -jnp.inf, ids, -1)
+
+
+def _merge_sort_network(n: int) -> list[tuple[int, int]]:
+    """Batcher's odd-even merge sort: the compare-exchange pairs (i, j), i < j, that sort n
+    items (the network for the next power of two, without the pairs that reach past n: the
+    missing items would sort last, so those pairs never exchange)."""
+    size = 1 << max(n - 1, 0).bit_length()
+    pairs, p = [], 1
+    while p < size:
+        k = p
+        while k >= 1:
+            for j in range(k % p, size - k, 2 * k):
+                for i in range(min(k, size - j - k)):
+                    if (i + j) // (2 * p) == (i + j + k) // (2 * p):
+                        pairs.append((i + j, i + j + k))
+            k //= 2
+        p *= 2
+    return [(a, b) for a, b in pairs if b < n]
+
+
+def sort_candidates(keys: list, ids: list) -> tuple[list, list]:
+    """The n items (keys[j], ids[j]) sorted by key, largest first, ties by position (as
+    ``lax.top_k`` orders them), elementwise over the arrays: a sorting network of
+    selects, which XLA fuses into a few loops."""
+    keys, ids = list(keys), list(ids)
+    pos = [jnp.full(jnp.shape(keys[0]), j, jnp.int32) for j in range(len(keys))]
+    for a, b in _merge_sort_network(len(keys)):
+        swap = (keys[b] > keys[a]) | ((keys[b] == keys[a]) & (pos[b] < pos[a]))
+        for xs in (keys, ids, pos):
+            xs[a], xs[b] = jnp.where(swap, xs[b], xs[a]), jnp.where(swap, xs[a], xs[b])
+    return keys, ids
 
 
 @functools.partial(jax.jit, static_argnums=(2, 3, 6))
