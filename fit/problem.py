@@ -361,7 +361,7 @@ def _rasterize_all(views, mode: str, soft: SoftSettings) -> list:
         plan = plan_scene(s, mode, soft)
         plans[key] = plan if key not in plans else plans[key].union(plan)
         keys.append(key)
-    return [rasterize_scene(v.scene, mode, soft, plan=plans[k]) for v, k in zip(views, keys)]
+    return [rasterize_scene(v.scene, mode, soft, plan=plans[k], compact=True) for v, k in zip(views, keys)]
 
 
 def _with_alpha(spec: FreeSet, state):

@@ -81,9 +81,11 @@ def plan_scene(scene: Scene, mode: Literal["hard", "soft"] = "hard", soft: SoftS
 
 
 def rasterize_scene(scene: Scene, mode: Literal["hard", "soft"] = "hard", soft: SoftSettings = SoftSettings(),
-                    *, plan=None):
+                    *, plan=None, compact: bool = False):
     """Fragments of the scene's mesh under its camera (hard or soft). Inside ``jit`` or
-    ``grad`` pass a ``plan`` (:func:`plan_scene`)."""
+    ``grad`` pass a ``plan`` (:func:`plan_scene`). ``compact=True`` (soft): in the compact
+    layout (:class:`~jaxlight.raster.SoftFragments`), the one :func:`render` uses itself:
+    nothing is computed for the pixels no face can reach."""
     cam, settings = scene.camera, scene.settings
     clip, triangles, cull = _clip_and_cull(scene)
     if mode == "hard":
@@ -92,7 +94,7 @@ def rasterize_scene(scene: Scene, mode: Literal["hard", "soft"] = "hard", soft: 
     if mode == "soft":
         return raster.rasterize_soft(clip, triangles, cam.width, cam.height, sigma=soft.sigma,
                                      blur_radius=soft.blur_radius, faces_per_pixel=soft.faces_per_pixel,
-                                     cull=cull, front_face=settings.front_face, plan=plan)
+                                     cull=cull, front_face=settings.front_face, plan=plan, compact=compact)
     raise ValueError(f"mode = {mode!r} is not allowed; allowed: 'hard', 'soft'")
 
 
@@ -164,8 +166,9 @@ def _render(features: Features, scene: Scene, fragments, mode: str, soft: SoftSe
     if mode == "hard":
         return raster.blend(c, fragments, background=background)
     blend = raster.blend_soft_channels if isinstance(c, list) else raster.blend_soft
-    return blend(c, fragments, sigma=soft.sigma, gamma=soft.gamma, background=background,
-                 znear=soft.znear, zfar=soft.zfar)
+    image = blend(c, fragments, sigma=soft.sigma, gamma=soft.gamma, background=background,
+                  znear=soft.znear, zfar=soft.zfar)
+    return fragments.to_image(image, background)  # compact fragments: the rest is background
 
 
 def render(scene: Scene, mode: Literal["hard", "soft"] = "hard", soft: SoftSettings = SoftSettings(), *,
@@ -196,5 +199,5 @@ def render(scene: Scene, mode: Literal["hard", "soft"] = "hard", soft: SoftSetti
     if features is None:
         features = features_of(scene.state, keep)
     if fragments is None:
-        fragments = rasterize_scene(scene, mode, soft, plan=plan)
+        fragments = rasterize_scene(scene, mode, soft, plan=plan, compact=True)
     return _render(features, scene, fragments, mode, soft, shading, renormalize, spot_antialias)

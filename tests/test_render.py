@@ -152,6 +152,62 @@ def test_reused_fragments_give_the_same_image():
     np.testing.assert_array_equal(render(scene), render(scene, fragments=rasterize_scene(scene)))
 
 
+def test_compact_soft_fragments_are_the_image_layout_without_the_empty_tiles(x64):
+    """render computes soft fragments only on the pixels of tiles a face can reach: the same
+    fragments, image and gradients as the image layout, with fewer rows. 37 x 29 pixels:
+    partial tiles at the right and top edges (their rows outside the image are dropped)."""
+    soft = SoftSettings(sigma=1e-3, gamma=1e-2, faces_per_pixel=6)
+    d = scene_dict(size=(37, 29))
+    d["camera"]["eye"] = [0.3, 0.4, 5.5]  # the sphere small in the frame: empty tiles around it
+    base = scene_from_dict(d)
+    plan = plan_scene(base, "soft", soft)
+    dense = rasterize_scene(base, "soft", soft, plan=plan)
+    compact = rasterize_scene(base, "soft", soft, plan=plan, compact=True)
+    assert not dense.compact and dense.face_id.shape == (29, 37, 6)
+    rows = sum(t for _, t in plan.classes) * plan.tile_size ** 2
+    assert compact.face_id.shape == (rows, 6) and compact.bary.shape == (rows, 6, 3)
+    assert rows < 0.6 * 29 * 37 < 5 * 4 * 64  # fewer rows than the image's pixels and its 20 tiles
+    pixels = np.asarray(compact.pixels)
+    inside = pixels < 29 * 37
+    assert len(np.unique(pixels[inside])) == inside.sum()  # each pixel at most once
+    assert np.all(np.asarray(compact.face_id)[~inside] == -1)
+    back = compact.dense()
+    for name in ("face_id", "bary", "dist", "zbuf", "depth"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(dense, name), err_msg=name)
+    assert np.asarray(dense.face_id)[~np.isin(np.arange(29 * 37), pixels).reshape(29, 37)].max() == -1
+
+    features = jl.features_of(base.state, keep={"*"})
+    weights = jnp.asarray(np.random.default_rng(3).uniform(0.5, 1.5, (29, 37, 4)))
+
+    def loss(P, light_pos, layout):
+        state = base.state.with_light(0, position=light_pos)
+        s = jl.scene.Scene(state=state, mesh=base.mesh._replace(positions=P), camera=base.camera, settings=base.settings)
+        frags = rasterize_scene(s, "soft", soft, plan=plan, compact=layout == "compact")
+        return jnp.sum(weights * render(s, "soft", soft, features=features, fragments=frags))
+
+    P0, L0 = jnp.asarray(base.mesh.positions), base.state.lights[0].position
+    values = {k: jax.value_and_grad(loss, argnums=(0, 1))(P0, L0, k) for k in ("dense", "compact")}
+    (va, (gPa, gLa)), (vb, (gPb, gLb)) = values["dense"], values["compact"]
+    np.testing.assert_allclose(vb, va, rtol=1e-13)
+    np.testing.assert_allclose(gPb, gPa, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(gLb, gLa, rtol=1e-10, atol=1e-14)
+    assert np.abs(np.asarray(gPa)).max() > 0
+    # render's own rasterization is the compact one
+    np.testing.assert_allclose(render(base, "soft", soft, plan=plan), render(base, "soft", soft, fragments=dense),
+                               rtol=1e-13, atol=1e-15)
+
+
+def test_soft_render_of_nothing_visible_is_the_clear_colour():
+    soft = SoftSettings(sigma=1e-4, gamma=1e-4, faces_per_pixel=4)
+    d = scene_dict(size=(16, 12))
+    d["camera"]["eye"], d["camera"]["center"] = [0.0, 0.0, 3.0], [0.0, 0.0, 6.0]  # looking away
+    scene = scene_from_dict(d)
+    frags = rasterize_scene(scene, "soft", soft, compact=True)
+    assert frags.face_id.shape[0] == 0
+    img = np.asarray(render(scene, "soft", soft, fragments=frags))
+    np.testing.assert_array_equal(img, np.broadcast_to(np.float32([0.1, 0.0, 0.2, 1.0]), (12, 16, 4)))
+
+
 @pytest.mark.parametrize("case", ["zero_area", "edge_on", "behind_eye"])
 def test_no_nan_in_soft_gradients_on_degenerate_geometry(case):
     P = np.array([[-0.5, -0.5, -2.0], [0.5, -0.5, -2.0], [0.0, 0.5, -2.0], [0.2, 0.1, -1.5], [0.2, 0.1, -1.5], [0.2, 0.1, -1.5]])

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 
+from typing import Optional
+
 import equinox as eqx
+import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 
@@ -44,8 +47,17 @@ class SoftFragments(eqx.Module):
     ``face_id == -1``.  Distances are in PyTorch3D's units: squared, in NDC where the
     shorter image side spans [-1, 1] (one pixel = ``2 / min(H, W)``).
 
+    Two layouts. The image layout (the default of :func:`~jaxlight.raster.rasterize_soft`):
+    every array is ``(H, W, K[, 3])``, and ``pixels`` is None. The compact layout
+    (``compact=True``): the rows of the screen tiles that can hold a candidate only,
+    ``(Q, K[, 3])``, with ``pixels`` (Q,) their flat pixel index ``row * W + column`` (``H *
+    W`` for the rows of a tile that lie outside the image): the K entries of a pixel
+    where no face can reach are not computed at all. Everything that works per entry
+    (interpolate, blend, coverage) takes either layout; :meth:`to_image` puts a per-row
+    result where it belongs in the image and :meth:`dense` gives the image layout.
+
     Attributes:
-        face_id: ``(H, W, K)`` candidate faces, -1 for none.
+        face_id: ``(H, W, K)`` (or ``(Q, K)``) candidate faces, -1 for none.
         bary: perspective-correct barycentrics clipped to the triangle
             (``max(b, 0) / sum``), for attribute lookup as PyTorch3D does.
         dist: signed squared distance from the pixel centre to the face's (near-clipped)
@@ -54,18 +66,46 @@ class SoftFragments(eqx.Module):
             ``-z_eye`` for a perspective projection (PyTorch3D's ``zbuf``).
         depth: window depth ``z_w`` of the same point.
         triangles: the ``(M, 3)`` vertex indices.
+        pixels: the compact layout's pixel of each row, None in the image layout.
+        image_shape: ``(H, W)`` (static).
     """
 
-    face_id: Int[Array, "H W K"]
-    bary: Float[Array, "H W K 3"]
-    dist: Float[Array, "H W K"]
-    zbuf: Float[Array, "H W K"]
-    depth: Float[Array, "H W K"]
+    face_id: Int[Array, "*P K"]
+    bary: Float[Array, "*P K 3"]
+    dist: Float[Array, "*P K"]
+    zbuf: Float[Array, "*P K"]
+    depth: Float[Array, "*P K"]
     triangles: Int[Array, "M 3"]
+    pixels: Optional[Int[Array, " Q"]] = None
+    image_shape: Optional[tuple[int, int]] = eqx.field(static=True, default=None)
 
     @property
-    def mask(self) -> Bool[Array, "H W K"]:
+    def mask(self) -> Bool[Array, "*P K"]:
         return self.face_id >= 0
+
+    @property
+    def compact(self) -> bool:
+        return self.pixels is not None
+
+    def to_image(self, x: Array, fill=0.0) -> Array:
+        """A per-pixel result, ``(Q, ...)`` in the compact layout, as the ``(H, W, ...)``
+        image, ``fill`` where no row was computed; in the image layout x as it is."""
+        if self.pixels is None:
+            return x
+        H, W = self.image_shape
+        x = jnp.asarray(x)
+        out = jnp.broadcast_to(jnp.asarray(fill, x.dtype), (H * W,) + x.shape[1:])
+        return out.at[self.pixels].set(x, mode="drop", unique_indices=True).reshape((H, W) + x.shape[1:])
+
+    def dense(self) -> "SoftFragments":
+        """The same fragments in the image layout (unused entries as
+        :func:`~jaxlight.raster.rasterize_soft` gives them: face -1, the rest -1)."""
+        if self.pixels is None:
+            return self
+        return SoftFragments(face_id=self.to_image(self.face_id, -1), bary=self.to_image(self.bary, -1.0),
+                             dist=self.to_image(self.dist, -1.0), zbuf=self.to_image(self.zbuf, -1.0),
+                             depth=self.to_image(self.depth, -1.0), triangles=self.triangles,
+                             image_shape=self.image_shape)
 
 
 @dataclasses.dataclass(frozen=True)

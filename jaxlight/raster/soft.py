@@ -35,7 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from ._common import Capacity, materialize_cotangent, bary_soa, check_capacities, face_flags, raise_on_overflow, gather_corners, homogeneous_bary, zw_soa, is_traced, materialize, norm_enum, pixel_centres, tiles_to_image
+from ._common import Capacity, materialize_cotangent, bary_soa, check_capacities, face_flags, raise_on_overflow, gather_corners, homogeneous_bary, zw_soa, is_traced, materialize, norm_enum
 from .binning import gather_classes, make_pairs, plan_from_counts, tile_counts, tile_grid, tile_ranges
 from .fragments import RasterPlan, SoftFragments
 
@@ -413,8 +413,9 @@ def _capacities(plan: RasterPlan) -> tuple[Capacity, ...]:
     )
 
 
-@functools.partial(jax.jit, static_argnums=(2, 3, 4, 7, 8))
-def _soft_kernel(clip, triangles, width, height, K, blur_radius, flags, plan: RasterPlan, on_device: bool):
+@functools.partial(jax.jit, static_argnums=(2, 3, 4, 7, 8, 9))
+def _soft_kernel(clip, triangles, width, height, K, blur_radius, flags, plan: RasterPlan, on_device: bool,
+                 compact: bool):
     clip = jnp.asarray(clip)
     if not jnp.issubdtype(clip.dtype, jnp.floating):
         clip = clip.astype(jnp.float32)
@@ -434,15 +435,24 @@ def _soft_kernel(clip, triangles, width, height, K, blur_radius, flags, plan: Ra
     plane = _soft_depth_plane(prims["win"])
     # read per tile candidate by gathers: computed once (see materialize)
     tables, plane = materialize(({k: prims[k] for k in ("win", "orient", "valid")}, plane))
-    ids = jnp.full((ntiles, ts * ts, K), -1, jnp.int32)
+    tile_parts, id_parts = [jnp.zeros((0,), jnp.int32)], [jnp.zeros((0, ts * ts, K), jnp.int32)]
     for tiles, cand in classes:
         # in halves, as in hard mode: independent, so each core takes one (XLA:CPU runs a
         # fusion, and the top-k custom call, on one thread)
         parts = TILE_SPLIT if tiles.shape[0] >= 2 * TILE_SPLIT else 1
         cuts = [tiles.shape[0] * i // parts for i in range(parts + 1)]
         for a, b in zip(cuts, cuts[1:]):
-            ids = ids.at[tiles[a:b]].set(_soft_tiles(tables, plane, tiles[a:b], cand[a:b], ntx, ts, K, r2_px))
-    face_id = tiles_to_image(ids, ntx, nty, ts, width, height)  # (H,W,K)
+            tile_parts.append(tiles[a:b])
+            id_parts.append(_soft_tiles(tables, plane, tiles[a:b], cand[a:b], ntx, ts, K, r2_px))
+    # The compact layout: the pixels of the plan's tiles (each tile at most once), where a
+    # candidate can be; the per-entry work below runs on these rows only.
+    tiles = jnp.concatenate(tile_parts)
+    p = jnp.arange(ts * ts, dtype=jnp.int32)
+    col = (tiles % ntx)[:, None] * ts + p % ts  # (T, P) window x and y of each tile pixel
+    yw = (tiles // ntx)[:, None] * ts + p // ts
+    in_image = (col < width) & (yw < height)
+    pixels = jnp.where(in_image, (height - 1 - yw) * width + col, height * width).reshape(-1)
+    face_id = jnp.where(in_image[..., None], jnp.concatenate(id_parts), -1).reshape(-1, K)  # (Q, K)
     face_id, overflow = check_capacities(face_id, (total, excess, unassigned), _capacities(plan), on_device)
 
     # differentiable per (pixel, k) quantities of the selected faces (structure of arrays)
@@ -460,21 +470,24 @@ def _soft_kernel(clip, triangles, width, height, K, blur_radius, flags, plan: Ra
         corners = [tuple(col[f] for col in corner) for corner in table]
     else:
         corners = gather_corners(clip, triangles, f)
-    px, py = pixel_centres(width, height)
-    px, py = px[..., None].astype(clip.dtype), py[..., None].astype(clip.dtype)
+    px = (col.reshape(-1, 1) + 0.5).astype(clip.dtype)  # window coordinates of the pixel centres
+    py = (yw.reshape(-1, 1) + 0.5).astype(clip.dtype)
     xs = [pwin[:, k, 0][f] - px for k in range(4)]
     ys = [pwin[:, k, 1][f] - py for k in range(4)]
     dist = outline_distance(xs, ys, orient) * (ndc * ndc)
     bc, zw, wc = soft_barycentrics(corners, px, py, width, height)
     neg = -jnp.ones_like(dist)
-    return SoftFragments(
+    fragments = SoftFragments(
         face_id=face_id,
         bary=jnp.stack([jnp.where(hit, b, -1.0) for b in bc], axis=-1),
         dist=jnp.where(hit, dist, neg),
         zbuf=jnp.where(hit, wc, neg),
         depth=jnp.where(hit & (wc > 0), zw, neg),
         triangles=triangles,
-    ), overflow
+        pixels=pixels,
+        image_shape=(height, width),
+    )
+    return (fragments if compact else fragments.dense()), overflow
 
 
 def rasterize_soft(
@@ -490,6 +503,7 @@ def rasterize_soft(
     front_face="CCW",
     tile_size: int = 8,
     plan: RasterPlan | None = None,
+    compact: bool = False,
 ) -> SoftFragments:
     """The ``faces_per_pixel`` nearest faces within ``blur_radius`` of every pixel centre.
 
@@ -498,7 +512,9 @@ def rasterize_soft(
     (default from ``sigma``, see :func:`default_blur_radius`), and its depth plane there is
     within [0, 1].  Candidates are ordered by window depth, nearest first.  ``cull`` and
     ``front_face`` as in :func:`~jaxlight.raster.rasterize`.  Static: sizes, K, blur
-    radius, plan.  See :class:`SoftFragments` for the outputs.
+    radius, plan.  See :class:`SoftFragments` for the outputs; ``compact=True`` returns
+    them in the compact layout (the pixels of the tiles a candidate can reach, the rest not
+    computed), which :func:`~jaxlight.render` uses.
     """
     cull = norm_enum(cull, CULL_MODES, "cull", allow_none=True)
     front_face = norm_enum(front_face, FRONT_FACES, "front_face")
@@ -519,7 +535,7 @@ def rasterize_soft(
     traced = is_traced(clip, triangles, blur_radius)  # eager: checked on the host (see rasterize)
     fragments, overflow = _soft_kernel(
         jnp.asarray(clip), jnp.asarray(triangles, jnp.int32), int(width), int(height), K,
-        jnp.asarray(blur_radius, jnp.float32), face_flags(cull, front_face), plan, traced,
+        jnp.asarray(blur_radius, jnp.float32), face_flags(cull, front_face), plan, traced, bool(compact),
     )
     if not traced:
         raise_on_overflow(overflow, _capacities(plan))
