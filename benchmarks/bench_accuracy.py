@@ -94,7 +94,7 @@ def bench_images(size: str) -> dict:
         plan_s = time.perf_counter() - t0
 
         def frame(sc):
-            frags = R.rasterize_scene(sc, mode, soft, plan=plan)
+            frags = R.rasterize_scene(sc, mode, soft, plan=plan, compact=True)
             return R.render(sc, mode, soft, features=features, fragments=frags)
 
         f = jax.jit(frame)

@@ -167,7 +167,7 @@ def worker_jax(spec: dict) -> dict:
 
     def image(state, positions, scene):
         sc = eqx.tree_at(lambda s: (s.state, s.mesh.positions), scene, (state, positions))
-        frags = R.rasterize_scene(sc, mode, soft, plan=plan)  # inside the timed region
+        frags = R.rasterize_scene(sc, mode, soft, plan=plan, compact=True)  # inside the timed region
         return R.render(sc, mode, soft, features=features, fragments=frags)
 
     target = jnp.full((res, res, 4), TARGET_VALUE, jnp.float32)

@@ -178,7 +178,7 @@ def _render_to(scene, output: str, mode: str, soft, srgb: bool, shading: str | N
     t0 = time.perf_counter()
     image = jax.block_until_ready(render(scene, mode, soft, shading=shading))
     t1 = time.perf_counter()
-    fragments = jax.block_until_ready(rasterize_scene(scene, mode, soft))
+    fragments = jax.block_until_ready(rasterize_scene(scene, mode, soft, compact=True))
     t2 = time.perf_counter()
     image = jax.block_until_ready(render(scene, mode, soft, fragments=fragments, shading=shading))
     t3 = time.perf_counter()

@@ -20,14 +20,27 @@ if os.environ.get("CI", "").strip().lower() in ("true", "1"):
     _hypothesis_settings.load_profile("ci")
 
 
+# The suite runs on two pytest-xdist workers, a module per worker at a time (pyproject.toml:
+# ``-n 2 --dist loadfile --no-loadscope-reorder``), modules in this order, the longest first
+# so that neither worker is left with a long one at the end (seconds on the 2-core machine,
+# both workers busy: notebooks ~290, render ~130, gradients ~95, render_mesa ~75, fit_mesa
+# ~65, fit_devices ~60, raster_binning ~50, lighting ~47); the rest keep their order.
+FIRST = ("test_stability.py", "test_notebooks.py", "test_render.py", "test_gradients.py", "test_render_mesa.py",
+         "test_fit_mesa.py", "test_fit_devices.py", "test_raster_binning.py", "test_lighting.py", "test_fit.py")
+
+
 def pytest_collection_modifyitems(session, config, items):
     """Run tests/test_stability.py first. With the whole suite in one process, jaxlib
     0.10.2's XLA:CPU crashed (SIGSEGV or SIGABRT, in the compiler or in
     ``Executable.serialize``) compiling one of that module's kernels after every other
     module had passed, reproducibly at ``test_light_at_the_vertex[1e-08-float64]``; the
-    module passes on its own and after test_raster. The sort is stable: everything else
-    keeps its order."""
-    items.sort(key=lambda item: 0 if item.nodeid.startswith("tests/test_stability.py") else 1)
+    module passes on its own and after test_raster. Then the longest modules (``FIRST``).
+    The sort is stable: everything else keeps its order."""
+    def rank(item):
+        name = item.nodeid.split("::")[0].rsplit("/", 1)[-1]
+        return FIRST.index(name) if name in FIRST else len(FIRST)
+
+    items.sort(key=rank)
 
 
 import gc as _gc

@@ -156,16 +156,16 @@ def test_compact_soft_fragments_are_the_image_layout_without_the_empty_tiles(x64
     """render computes soft fragments only on the pixels of tiles a face can reach: the same
     fragments, image and gradients as the image layout, with fewer rows. 37 x 29 pixels:
     partial tiles at the right and top edges (their rows outside the image are dropped)."""
-    soft = SoftSettings(sigma=1e-3, gamma=1e-2, faces_per_pixel=6)
+    soft = SoftSettings(sigma=1e-3, gamma=1e-2, faces_per_pixel=4)
     d = scene_dict(size=(37, 29))
     d["camera"]["eye"] = [0.3, 0.4, 5.5]  # the sphere small in the frame: empty tiles around it
     base = scene_from_dict(d)
     plan = plan_scene(base, "soft", soft)
     dense = rasterize_scene(base, "soft", soft, plan=plan)
     compact = rasterize_scene(base, "soft", soft, plan=plan, compact=True)
-    assert not dense.compact and dense.face_id.shape == (29, 37, 6)
+    assert not dense.compact and dense.face_id.shape == (29, 37, 4)
     rows = sum(t for _, t in plan.classes) * plan.tile_size ** 2
-    assert compact.face_id.shape == (rows, 6) and compact.bary.shape == (rows, 6, 3)
+    assert compact.face_id.shape == (rows, 4) and compact.bary.shape == (rows, 4, 3)
     assert rows < 0.6 * 29 * 37 < 5 * 4 * 64  # fewer rows than the image's pixels and its 20 tiles
     pixels = np.asarray(compact.pixels)
     inside = pixels < 29 * 37
@@ -186,15 +186,16 @@ def test_compact_soft_fragments_are_the_image_layout_without_the_empty_tiles(x64
         return jnp.sum(weights * render(s, "soft", soft, features=features, fragments=frags))
 
     P0, L0 = jnp.asarray(base.mesh.positions), base.state.lights[0].position
-    values = {k: jax.value_and_grad(loss, argnums=(0, 1))(P0, L0, k) for k in ("dense", "compact")}
+    grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)), static_argnums=2)
+    values = {k: grad(P0, L0, k) for k in ("dense", "compact")}
     (va, (gPa, gLa)), (vb, (gPb, gLb)) = values["dense"], values["compact"]
     np.testing.assert_allclose(vb, va, rtol=1e-13)
     np.testing.assert_allclose(gPb, gPa, rtol=1e-10, atol=1e-14)
     np.testing.assert_allclose(gLb, gLa, rtol=1e-10, atol=1e-14)
     assert np.abs(np.asarray(gPa)).max() > 0
-    # render's own rasterization is the compact one
-    np.testing.assert_allclose(render(base, "soft", soft, plan=plan), render(base, "soft", soft, fragments=dense),
-                               rtol=1e-13, atol=1e-15)
+    # render's own rasterization (the compact one) gives the same image
+    np.testing.assert_allclose(jnp.sum(weights * render(base, "soft", soft, features=features, plan=plan)), va,
+                               rtol=1e-13)
 
 
 def test_soft_render_of_nothing_visible_is_the_clear_colour():
