@@ -150,3 +150,17 @@ def test_pairs_are_sorted_by_tile_in_primitive_order():
     expected = [p for t in sorted(tiles) for p in tiles[t]]
     assert int(total) == len(expected) == 9
     np.testing.assert_array_equal(np.asarray(sorted_prim)[:9], expected)
+
+
+def test_class_tile_counts_are_quarter_octaves():
+    """A class's tile count: n itself rounded up to a power of two (n <= 64), above that to
+    1, 1.25, 1.5 or 1.75 times one, so at most a fifth of the class is empty tiles."""
+    from jaxlight.raster.binning import _tile_count
+
+    counts = [_tile_count(n) for n in range(1, 5000)]
+    assert all(t >= n for n, t in zip(range(1, 5000), counts))
+    assert all(a <= b for a, b in zip(counts, counts[1:]))  # monotone
+    assert all(t & (t - 1) == 0 for t in counts[:64])
+    assert all(t < 1.25 * n for n, t in zip(range(65, 5000), counts[64:]))
+    octave = {t: 1 << (t.bit_length() - 1) for t in counts[64:]}  # the power of two at or below t
+    assert all(4 * t % p == 0 and 4 * t // p in (4, 5, 6, 7) for t, p in octave.items())

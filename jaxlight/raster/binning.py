@@ -126,6 +126,17 @@ def _pow2(n: int) -> int:
     return 1 if n <= 1 else 1 << (int(n) - 1).bit_length()
 
 
+def _tile_count(n: int) -> int:
+    """A class's tile count: n rounded up to a power of two, and above 64 to a quarter
+    octave (1, 1.25, 1.5 or 1.75 times a power of two): few distinct static shapes, and at
+    most 25% of a class's tiles empty instead of 50% (20k faces at 512²: the plan's 2580
+    tiles became 2388, for 2360 with candidates)."""
+    if n <= 64:
+        return _pow2(n)
+    p = _pow2(n) // 2
+    return next(p * m // 4 for m in (5, 6, 7, 8) if n <= p * m // 4)
+
+
 def plan_from_counts(
     counts: np.ndarray,
     total_pairs: int,
@@ -135,7 +146,8 @@ def plan_from_counts(
     min_faces_per_tile: int = 8,
     margin: float = 1.0,
 ) -> RasterPlan:
-    """Smallest power-of-two plan that holds the measured counts (times ``margin``)."""
+    """Smallest plan that holds the measured counts (times ``margin``): power-of-two
+    capacities and faces per tile, tile counts by :func:`_tile_count`."""
     counts = np.asarray(counts).reshape(-1)
     ntiles = counts.shape[0]
     nz = np.sort(counts[counts > 0])[::-1]
@@ -154,7 +166,7 @@ def plan_from_counts(
             extra = max(extra, n_need - rank)
         if extra <= 0:
             continue
-        t = min(_pow2(extra), ntiles - rank)
+        t = min(_tile_count(extra), ntiles - rank)
         classes.append((int(f), int(t)))
         rank += t
         if rank >= ntiles:

@@ -84,7 +84,7 @@ def plan_rasterize(
     margin: float = 1.0,
     min_faces_per_tile: int = 8,
 ) -> RasterPlan:
-    """Measure a draw call and return a :class:`RasterPlan` that holds it (powers of two).
+    """Measure a draw call and return a :class:`RasterPlan` that holds it (power-of-two capacities).
 
     Runs two cheap counting passes (faces to clip; candidates per tile) and brings the
     counts to the host, so it needs concrete arrays: call it outside ``jit`` and pass the
