@@ -45,7 +45,7 @@ def _info(message: str) -> None:
 
 def _write_npy(arrays: dict[str, np.ndarray]) -> None:
     """Write every ``path -> array`` as a float32 .npy, atomically and all or none."""
-    from .scene import atomic_write
+    from .files import atomic_write
 
     for path in arrays:
         directory = os.path.dirname(os.path.abspath(path))
