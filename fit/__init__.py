@@ -24,7 +24,7 @@ jaxlight uses everywhere (``features_of(keep=...)``, scene-file errors):
 spot_direction|spot_exponent|spot_cutoff|constant_attenuation|linear_attenuation|
 quadratic_attenuation>``, ``light_model.ambient``, ``current_color``. Everything else stays
 as in the state. Bounds are kept by reparametrisation (optimistix has no box constraints;
-see :mod:`fit.params`): material colours in [0, 1] and light colours >= 0 (R, G, B; alpha
+see :mod:`fit.transforms`): material colours in [0, 1] and light colours >= 0 (R, G, B; alpha
 stays), shininess and spot exponent in [0, 128], cutoff in [0, 90], attenuation >= 0 (sigmoid
 or softplus), a positional light's xyz free, directions (spot direction, a directional
 light's position) unit vectors in a 2-parameter chart. ``bounds={name: (lo, hi)}`` narrows
@@ -99,7 +99,8 @@ e.g. a smooth fit's ``result.u``).
 (8/16 bit) and JPEG, sRGB decoded when asked, masks from alpha or a separate image.
 """
 
-from .params import ALLOWED_NAMES, FitError, FreeSet, Param, free
+from .errors import FitError
+from .params import ALLOWED_NAMES, FreeSet, Param, free
 from .problem import Problem, View
 from .result import Result
 from .solver import solve

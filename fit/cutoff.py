@@ -25,7 +25,7 @@ import numpy as np
 
 from jaxlight import transform
 
-from .params import FitError
+from .errors import FitError
 from .problem import Problem
 
 __all__ = ["CutoffResult", "fit_cutoff", "cone_angles"]

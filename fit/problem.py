@@ -35,7 +35,9 @@ import numpy as np
 import jaxlight
 from jaxlight.render import SoftSettings, plan_scene, rasterize_scene, render
 
-from .params import FitError, FreeSet, Param, Bounded
+from .errors import FitError
+from .params import FreeSet, Param
+from .transforms import Bounded
 
 __all__ = ["View", "Problem", "LOSSES"]
 
