@@ -24,7 +24,7 @@ from jaxlight.raster import (
     rasterize,
     select_facing,
 )
-from jaxlight.raster._fp import fma_rn, mul_rn
+from jaxlight.raster.rounding import fma_rn, mul_rn
 
 f32 = np.float32
 PLANES = np.array(

@@ -218,7 +218,7 @@ def test_soft_geometry_derivatives_are_autodiffs():
     """The hand-written derivatives of the per-entry geometry (outline distance by the
     nearest edge alone, the barycentric chain written out, with their cotangents
     materialised) equal autodiff of the plain formulas, forward and reverse, in float64."""
-    from jaxlight.raster import soft as S
+    from jaxlight.raster import soft_geometry as S
 
     with jax.enable_x64(True):
         rng = np.random.default_rng(7)

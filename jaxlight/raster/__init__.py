@@ -14,8 +14,9 @@ nothing of size pixels x faces is ever built, forward or backward.
 from ._common import CapacityError
 from .fragments import Fragments, RasterPlan, SoftFragments
 from .hard import plan_rasterize, rasterize
-from .shading import blend, interpolate, interpolate_channels, select_facing
-from .soft import blend_soft, blend_soft_channels, default_blur_radius, plan_rasterize_soft, rasterize_soft, soft_coverage
+from .blending import blend, blend_soft, blend_soft_channels, soft_coverage
+from .interpolation import interpolate, interpolate_channels, select_facing
+from .soft import default_blur_radius, plan_rasterize_soft, rasterize_soft
 
 __all__ = [
     "CapacityError",

@@ -38,7 +38,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from ._common import materialize
-from ._fp import fma_rn, mul_rn
+from .rounding import fma_rn, mul_rn
 
 N_SLOTS = 9  # a triangle clipped by 6 planes has at most 9 vertices
 N_SUB = N_SLOTS - 2  # fan triangles per clipped triangle

@@ -1,4 +1,4 @@
-"""Attribute interpolation, two-sided selection and hard blending (nvdiffrast-style)."""
+"""Attribute interpolation over fragments and two-sided selection (nvdiffrast-style)."""
 
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ PROVOKING = ("FIRST", "LAST")
 
 
 # Up to this many channels, attributes are gathered one (N,) / (M,) column at a time
-# (structure of arrays): a row gather of an (N, C) table with a small C, and the row
-# scatter-add it becomes in the backward pass, is several times slower on XLA:CPU.
+# (structure of arrays), because XLA:CPU handles a row gather of an (N, C) table with a
+# small C, and the row scatter-add it becomes in the backward pass, poorly.
 _SOA_MAX_CHANNELS = 16
 
 
@@ -34,9 +34,8 @@ def _corner_columns(attr, triangles, f, corners=(0, 1, 2)):
         return [[attr[:, k, c][f] for c in range(C)] for k in corners]
     if 2 * triangles.shape[0] <= f.size:
         # the corners' values per face first (written once: see materialize), then one gather
-        # by face per value, instead of a gather of the vertex index and one by vertex (soft
-        # fragments, 20k faces at 512², K = 8: forward 150 -> 132 ms); only where the faces
-        # are fewer than the fragments, since the table costs a gather per face corner
+        # by face per value, saving the gather of the vertex index per fragment; only where the
+        # faces are fewer than the fragments, since the table costs a gather per face corner
         table = materialize([[attr[:, c][triangles[:, k]] for c in range(C)] for k in corners])
         return [[col[f] for col in corner] for corner in table]
     out = []
@@ -84,10 +83,10 @@ def interpolate(
     ``clip``: the clip-space positions the hard fragments were rasterized from. Where the
     faces are at most half as many as the pixels, the smooth value is then computed from
     them instead of from ``fragments.bary`` (:func:`_interpolate_planes`; the same function,
-    equal up to rounding), which is faster on XLA:CPU: it evaluates every output channel of
-    a per-pixel gather on its own (20k faces at 512², 4 channels: 4.8 against 7.7 ms). The
-    derivative stays the barycentric one (its backward pass is the faster one), and so does
-    the value wherever a derivative is taken.
+    equal up to rounding): XLA:CPU evaluates every output channel of a per-pixel gather on
+    its own, so the work the channels share is repeated for each, and the planes leave the
+    least of it. The derivative stays the barycentric one, whose backward pass is the
+    cheaper one, and so does the value wherever a derivative is taken.
     """
     provoking = norm_enum(provoking, PROVOKING, "provoking")
     attr = jnp.asarray(attr)
@@ -109,8 +108,7 @@ def barycentric_components(fragments) -> list:
     """The three barycentrics of every fragment, (H, W[, K]) each, 0 where there is no face.
 
     Split with ``jnp.split`` rather than indexed: its transpose is one concatenation, where
-    three slices transpose to three zero-padded full-size arrays that are then summed (soft
-    fragments at 512², K = 8: six (H, W, K, 3) fusions of 30-40 ms in the backward pass)."""
+    three slices transpose to three zero-padded full-size arrays that are then summed."""
     hit = fragments.face_id >= 0
     return [jnp.where(hit, x[..., 0], 0.0) for x in jnp.split(fragments.bary, 3, axis=-1)]
 
@@ -246,14 +244,3 @@ def select_facing(
 
 def front_facing_of(fragments: Fragments) -> Bool[Array, "H W"]:
     return fragments.front_facing
-
-
-def blend(
-    colors: Float[Array, "H W C"],
-    fragments: Fragments,
-    background=0.0,
-) -> Float[Array, "H W C"]:
-    """Hard blend: the nearest fragment's colour where a face covers the pixel, the clear
-    colour ``background`` (scalar or (C,)) elsewhere."""
-    bg = jnp.broadcast_to(jnp.asarray(background, colors.dtype), colors.shape[-1:])
-    return jnp.where(fragments.mask[..., None], colors, bg)
