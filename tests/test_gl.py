@@ -5,7 +5,7 @@ import pytest
 
 import jaxlight as jl
 from jaxlight import gl
-from tests.reference import reference_shade
+from jaxlight.reference import reference_shade
 
 
 def test_lecture_sequence_builds_the_state():

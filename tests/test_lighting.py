@@ -1,4 +1,4 @@
-"""The lighting kernel against the float64 NumPy reference of SPEC.md (tests/reference.py):
+"""The lighting kernel against the float64 NumPy reference of SPEC.md (jaxlight/reference/):
 fixed conformance scenes and random valid scenes (hypothesis), float64 to 1e-12 and float32
 to 1e-5 relative; batching with vmap."""
 
@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, example, given, settings
 
 import jaxlight as jl
 from jaxlight.scene import load_scene
-from tests.reference import reference_attenuation_spot, reference_eye_space, reference_shade
+from jaxlight.reference import reference_attenuation_spot, reference_eye_space, reference_shade
 from tests.scenes import conformance_scenes, random_scene
 
 KEYS = ("front", "back", "front_secondary", "back_secondary")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from tests import mesa_oracle
-from tests.reference import reference_shade
+from jaxlight.reference import reference_shade
 from tests.scenes import conformance_scenes, tolerance
 from tests.test_lighting import KEYS, jaxlight_shade
 

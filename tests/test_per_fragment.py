@@ -3,7 +3,7 @@
 * An exact per-pixel reference of the *mesh*: a ray through every pixel centre is
   intersected with the eye-space triangles in float64 (Möller–Trumbore: the hit's
   barycentrics are exactly the perspective-correct ones), the vertex normals are
-  interpolated with them and renormalised, and ``tests/reference.py`` (SPEC.md, float64)
+  interpolated with them and renormalised, and ``jaxlight/reference/`` (SPEC.md, float64)
   lights that point. jaxlight's per-fragment image must match it to float32 rounding.
 * The exact *sphere*: ray-sphere intersection with the true normal. A coarse mesh is not a
   sphere (its facets are up to r (1 - cos(π/segments)) inside it and its interpolated
@@ -33,7 +33,7 @@ from jaxlight import raster, transform
 from jaxlight.raster import RasterPlan
 from jaxlight.render import SoftSettings, _render, rasterize_scene, render
 from jaxlight.scene import scene_from_dict
-from tests.reference import reference_shade
+from jaxlight.reference import reference_shade
 from tests.render_scenes import frustum, translation
 from tests.test_render_mesa import padded
 
@@ -133,7 +133,7 @@ def ray_sphere():
 
 def shade_points(scene_dict, V, n):
     """Float64 SPEC.md colours (clamped primary, single colour) of eye-space points V with
-    normals n, through tests/reference.py (identity modelview: the points are eye space)."""
+    normals n, through jaxlight/reference/ (identity modelview: the points are eye space)."""
     flat = {k: v for k, v in scene_dict.items() if k not in ("mesh", "modelview", "projection", "viewport")}
     flat["mesh"] = {"positions": V.reshape(-1, 3), "normals": n.reshape(-1, 3),
                     "triangles": np.zeros((0, 3), np.int64)}

@@ -1,5 +1,5 @@
-"""Hand-checked tests of the float64 reference (tests/reference.py) and a check of the
-float32 NumPy benchmark baseline (benchmarks/numpy_lighting.py) against it.
+"""Hand-checked tests of the float64 reference (jaxlight/reference/equation.py) and a check
+of the float32 NumPy benchmark baseline (jaxlight/reference/numpy_float32.py) against it.
 
 Every expected number below is worked out by hand from SPEC.md's equation; the defaults
 used throughout are material ambient 0.2, diffuse 0.8, LIGHT_MODEL_AMBIENT 0.2, so the
@@ -13,8 +13,8 @@ import math
 import numpy as np
 import pytest
 
-from benchmarks.numpy_lighting import numpy_shade
-from tests.reference import (
+from jaxlight.reference import (
+    numpy_shade,
     reference_attenuation_spot,
     reference_eye_space,
     reference_shade,

@@ -244,7 +244,7 @@ def test_light_modelview_transforms_positions_and_directions():
 
 def test_shading_matches_the_reference():
     from jaxlight import shade_vertices
-    from tests.reference import reference_shade
+    from jaxlight.reference import reference_shade
 
     d = base(
         lighting=True,

@@ -1,5 +1,5 @@
 """Stability on stiff and extreme inputs (issue 5, item 3): for each case the forward value is
-finite and correct against the float64 NumPy reference (``tests/reference.py``) or Mesa, the
+finite and correct against the float64 NumPy reference (``jaxlight/reference/``) or Mesa, the
 gradient is finite and matches central finite differences in float64 where it exists, and
 where a case has no well-defined answer the documented choice (SPEC.md, MESA_NOTES.md,
 README "Numerics") is asserted.
@@ -25,7 +25,7 @@ from jax.flatten_util import ravel_pytree
 import jaxlight as jl
 from jaxlight.scene import scene_from_dict
 from jaxlight.vertex import _shade_vertices
-from tests.reference import reference_shade
+from jaxlight.reference import reference_shade
 
 
 @pytest.fixture(autouse=True, scope="module")

@@ -1,19 +1,19 @@
 """A vectorised float32 NumPy implementation of SPEC.md's lighting equation.
 
-The baseline the benchmarks compare the JAX kernel against: what a competent NumPy
-programmer would write. Structure of arrays ((3, N) positions and normals, one (N,) vector
-per component), float32 throughout, a Python loop over lights and none over vertices. Each
-light computes only the terms its parameters need (attenuation only for a positional light
-whose coefficients are not (1, 0, 0), the spot factor only when the cutoff is not 180,
-specular only when material and light specular are nonzero, per-vertex vectors only where
-they vary per vertex), just as the JAX kernel specialises on its static features.
+The baseline the lighting benchmark (:mod:`jaxlight.bench.bench_lighting`) compares the JAX
+kernel against: what a competent NumPy programmer would write. Structure of arrays ((3, N)
+positions and normals, one (N,) vector per component), float32 throughout, a Python loop
+over lights and none over vertices. Each light computes only the terms its parameters need
+(attenuation only for a positional light whose coefficients are not (1, 0, 0), the spot
+factor only when the cutoff is not 180, specular only when material and light specular are
+nonzero, per-vertex vectors only where they vary per vertex), just as the JAX kernel
+specialises on its static features.
 
 Front colour only, clamped to [0, 1], SINGLE_COLOR (the specular is in the primary colour),
 no colour material, no two-sided lighting. The edge cases follow MESA_NOTES.md's jaxlight
-column, like ``tests/reference.py``: 0^0 = 1, a vertex on the cone edge is inside, cos(90)
-is exactly 0, and a light exactly at the vertex gives VP = 0 (ambient times attenuation
-only).
-"""
+column, like the float64 reference (:mod:`.equation`): 0^0 = 1, a vertex on the cone edge
+is inside, cos(90) is exactly 0, and a light exactly at the vertex gives VP = 0 (ambient
+times attenuation only)."""
 
 from __future__ import annotations
 
