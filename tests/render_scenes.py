@@ -10,7 +10,7 @@ unambiguous:
   intersects spheres, whose intersection curve is transversal;
 * every lit material has shininess > 0, and no vertex sits exactly on a spot cone or on a
   light (the MESA_NOTES.md cases where Mesa departs from the spec);
-* colour material is never BACK-only (a Mesa 22.3 bug, see tests/mesa_oracle.py).
+* colour material is never BACK-only (a Mesa 22.3 bug, see jaxlight/mesa/vertex_oracle.py).
 
 ``render_scenes()`` returns ``[(name, scene), ...]``; names are unique.
 """

@@ -44,7 +44,7 @@ def _rot(angle_deg, axis):
 
 def conformance_scenes():
     """(name, scene, mesa_follows_spec). Where the last is a string, Mesa is documented to
-    differ there (MESA_NOTES.md, or measured by tests/mesa_oracle.py) and the scene is
+    differ there (MESA_NOTES.md, or measured by jaxlight/mesa/vertex_oracle.py) and the scene is
     asserted against the spec (the float64 reference) instead."""
     S = []
     add = lambda name, scene, mesa=True: S.append((name, scene, mesa))
@@ -149,11 +149,11 @@ def conformance_scenes():
         "pow(0, 0) differs between Mesa drivers (MESA_NOTES.md)")
     add("color_material_back_diffuse", _scene(44, lights=[{"enabled": True}], color_material={"enabled": True, "face": "BACK", "mode": "DIFFUSE"},
                                               light_model={"two_side": True}, mesh_kw={"colors": True, "facing": 0.5}),
-        "Mesa 22.3 tracks only the red channel for BACK-only colour material (measured by tests/mesa_oracle.py)")
+        "Mesa 22.3 tracks only the red channel for BACK-only colour material (measured by jaxlight/mesa/vertex_oracle.py)")
     hom = random_mesh(seed=45)
     hom["positions"] = [p + [w] for p, w in zip(hom["positions"], np.random.default_rng(45).uniform(0.5, 2.0, 48).tolist())]
     add("homogeneous_vertices", {"lighting": True, "mesh": hom, "lights": [{"enabled": True, "position": [0, 1, 1, 1]}], "material": SHINY},
-        "Mesa lights (x, y, z) without dividing by w (measured by tests/mesa_oracle.py)")
+        "Mesa lights (x, y, z) without dividing by w (measured by jaxlight/mesa/vertex_oracle.py)")
     return S
 
 

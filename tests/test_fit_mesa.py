@@ -1,7 +1,7 @@
 """Recovery of materials and lights from images that **Mesa** drew (the OSMesa harness).
 
 Every target is rendered by Mesa llvmpipe's fixed-function pipeline from a scene dict
-(``tests/mesa_images.render_images``, one subprocess for all of them); jaxlight only fits.
+(``jaxlight.mesa.render_images``, one subprocess for all of them); jaxlight only fits.
 Each fit starts from the GL default material (or, for a light, from a wrong light) and must
 recover the true values:
 
@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests import mesa_oracle
+from tests.mesa_required import require_mesa
 
 pytestmark = pytest.mark.mesa
 
@@ -113,8 +113,8 @@ def _true_value(name: str, scene: dict) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def mesa_targets():
-    mesa_oracle.require_mesa()
-    from tests.mesa_images import render_images
+    require_mesa()
+    from jaxlight.mesa import render_images
 
     mesh = _mesh()
     scenes = {name: _scene(*truth, mesh) for name, (truth, _, _) in CASES.items()}

@@ -31,7 +31,7 @@ from jaxlight import mesh as jm
 from jaxlight.features import features_of
 from jaxlight.render import rasterize_scene, render
 from jaxlight.scene import scene_from_dict
-from tests.mesa_images import look_at
+from jaxlight.mesa import look_at
 
 W = H = 64
 EYE, CENTER = (0.0, -2.2, 3.4), (0.0, 0.1, 0.0)

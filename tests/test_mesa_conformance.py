@@ -1,5 +1,5 @@
 """Conformance with real OpenGL: Mesa's fixed-function pipeline (llvmpipe through OSMesa,
-read back by tests/mesa_oracle.py) against jaxlight in float32, on the conformance scenes.
+read back by jaxlight/mesa/vertex_oracle.py) against jaxlight in float32, on the conformance scenes.
 
 Wherever MESA_NOTES.md says Mesa follows the spec, jaxlight matches Mesa within 4e-6
 (2e-5 where shininess or a spot exponent is 64 or more). The scenes where Mesa is documented
@@ -9,8 +9,9 @@ that Mesa really does differ there (so the exclusion list stays honest)."""
 import numpy as np
 import pytest
 
-from tests import mesa_oracle
+from jaxlight import mesa
 from jaxlight.reference import reference_shade
+from tests.mesa_required import require_mesa
 from tests.scenes import conformance_scenes, tolerance
 from tests.test_lighting import KEYS, jaxlight_shade
 
@@ -23,9 +24,9 @@ DIFFERS = [(n, s, m) for n, s, m in SCENES if m is not True]
 
 @pytest.fixture(scope="module")
 def mesa_results():
-    mesa_oracle.require_mesa()
+    require_mesa()
     scenes = [s for _, s in FOLLOWS] + [s for _, s, _ in DIFFERS]
-    results = mesa_oracle.shade_vertices(scenes)
+    results = mesa.shade_vertices(scenes)
     names = [n for n, _ in FOLLOWS] + [n for n, _, _ in DIFFERS]
     return dict(zip(names, results))
 

@@ -1,4 +1,4 @@
-"""The Mesa image oracle (tests/mesa_images.py): what Mesa's rasterizer draws.
+"""The Mesa image oracle (jaxlight/mesa/image_oracle.py): what Mesa's rasterizer draws.
 
 Each test starts with ``require_mesa()``: it skips without Mesa, but fails under CI=true.
 Every test is one small subprocess (a handful of tiny scenes); the file runs in a few seconds.
@@ -9,15 +9,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.mesa_images import (
+from jaxlight.mesa import (
     MesaImageError,
+    image_info,
     look_at,
-    mesa_image_info,
     perspective,
     render_images,
     render_images_timed,
+    shade_vertices,
 )
-from tests.mesa_oracle import require_mesa, shade_vertices
+from tests.mesa_required import require_mesa
 
 pytestmark = pytest.mark.mesa
 
@@ -171,7 +172,7 @@ def test_flat_shading_takes_the_provoking_vertex():
     assert c.sum() == 28
     np.testing.assert_array_equal(flat[c], np.broadcast_to(B, (28, 4)))  # last vertex
     assert len({tuple(p) for p in smooth[c]}) > 10  # smooth really interpolates
-    assert mesa_image_info()["provoking_vertex"], "Mesa 22.3 exposes glProvokingVertex"
+    assert image_info()["provoking_vertex"], "Mesa 22.3 exposes glProvokingVertex"
     np.testing.assert_array_equal(flat_first[c], np.broadcast_to(R, (28, 4)))
 
 

@@ -1,5 +1,6 @@
-"""Tests of the Mesa oracle harness itself (tests/mesa_oracle.py) against values computed by
-hand, in float64, from the equation in /work/shared/SPEC.md.
+"""Tests of the Mesa oracle harness itself (jaxlight/mesa/, the vertex oracle) against values
+computed by hand, in float64, from the equation in /work/shared/SPEC.md; and its one way of
+saying whether Mesa is usable here.
 
 Every test is marked ``mesa``. Without a working OSMesa they skip with the reason, except
 when the environment variable ``CI`` is ``true``: then they fail (the project rule is that
@@ -18,7 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests import mesa_oracle as mo
+from jaxlight import mesa as mo
+from tests.mesa_required import require_mesa
 
 pytestmark = pytest.mark.mesa
 
@@ -27,7 +29,7 @@ ATOL = 2e-6
 _CI = os.environ.get("CI", "").strip().lower() in ("true", "1")
 
 
-_require = mo.require_mesa
+_require = require_mesa
 
 
 def _unit(*v: float) -> list[float]:
@@ -274,7 +276,7 @@ def test_gl_never_enters_the_calling_process(tmp_path: Path):
     _require()
     code = textwrap.dedent("""
         import os, sys
-        from tests import mesa_oracle as mo
+        from jaxlight import mesa as mo
         res = mo.shade_vertices([{"mesh": {"positions": [[0, 0, -1]]}, "lighting": True,
                                   "lights": [{"enabled": True}]}])
         assert abs(res[0]["front"][0, 0] - 0.84) < 2e-6, res
@@ -283,6 +285,33 @@ def test_gl_never_enters_the_calling_process(tmp_path: Path):
         print("ok")
     """)
     env = {k: v for k, v in os.environ.items() if k != "PYOPENGL_PLATFORM"}
-    proc = subprocess.run([sys.executable, "-c", code], cwd=str(Path(mo.__file__).resolve().parent.parent),
+    proc = subprocess.run([sys.executable, "-c", code], cwd=str(Path(__file__).resolve().parent.parent),
                           env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr
+
+
+def test_the_harness_imports_without_pyopengl_and_says_why_it_cannot_run():
+    """Importing jaxlight.mesa needs neither PyOpenGL nor libOSMesa; without PyOpenGL every
+    oracle is unavailable with a one-line reason that names it (no exception)."""
+    code = textwrap.dedent("""
+        import sys
+        sys.modules["OpenGL"] = None  # as if PyOpenGL were not installed
+        from jaxlight import mesa
+        for needs in mesa.NEEDS:
+            reason = mesa.unavailable_reason(needs=needs)
+            assert reason is not None and "PyOpenGL" in reason and "\\n" not in reason, reason
+        print("ok")
+    """)
+    proc = subprocess.run([sys.executable, "-c", code], cwd=str(Path(__file__).resolve().parent.parent),
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr
+
+
+def test_unavailable_reason_answers_in_one_line_and_rejects_bad_arguments():
+    for needs in mo.NEEDS:
+        reason = mo.unavailable_reason("llvmpipe", needs)
+        assert reason is None or (reason.strip() and "\n" not in reason), (needs, reason)
+    with pytest.raises(ValueError, match="driver"):
+        mo.unavailable_reason("swrast")
+    with pytest.raises(ValueError, match="needs"):
+        mo.unavailable_reason(needs="everything")

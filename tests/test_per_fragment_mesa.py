@@ -1,6 +1,6 @@
 """Per-fragment shading against real OpenGL: jaxlight's hard render with
 ``shading="PER_FRAGMENT"`` (float32) vs Mesa llvmpipe running a GLSL fragment shader of
-SPEC.md's equation (``tests/mesa_glsl.py``) on the same scene dicts.
+SPEC.md's equation (``jaxlight/mesa/glsl_oracle.py``) on the same scene dicts.
 
 * coverage: Mesa's from two draws with different clear colours (as ``test_render_mesa``),
   jaxlight's from ``face_id >= 0``; they must agree on >= 99.9 % of the pixels;
@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 
 from jaxlight import mesh as jm
-from tests import mesa_glsl
+from jaxlight import mesa
+from tests.mesa_required import require_glsl
 from tests.render_scenes import _arrays, _cam, _random_colors, frustum, rotation, translation
 from tests.test_render_mesa import CLEAR_A, CLEAR_B, padded
 
@@ -131,7 +132,7 @@ def glsl_scenes() -> list[tuple[str, dict]]:
 
 
 def _look_at(cam):
-    from tests.mesa_images import look_at
+    from jaxlight.mesa import look_at
 
     return look_at(cam["eye"], cam["center"], cam["up"])
 
@@ -181,15 +182,15 @@ def _jaxlight_all(scenes):
 
 @pytest.fixture(scope="module")
 def results():
-    mesa_glsl.require_glsl()
+    require_glsl()
     scenes = [padded(s) for _, s in SCENES]
     variants = []
     for s in scenes:
         variants += [{**s, "clear_color": list(CLEAR_A)}, {**s, "clear_color": list(CLEAR_B)}]
-    mesa = mesa_glsl.render_images_glsl([{k: v for k, v in s.items() if k != "shading"} for s in variants])
+    images = mesa.render_images_glsl([{k: v for k, v in s.items() if k != "shading"} for s in variants])
     out = {}
     for k, ((name, scene), (j_img, face_id, g, sides)) in enumerate(zip(SCENES, _jaxlight_all(scenes))):
-        a, b = mesa[2 * k], mesa[2 * k + 1]
+        a, b = images[2 * k], images[2 * k + 1]
         m_cov = np.any(a != np.asarray(CLEAR_A), axis=-1) | np.any(b != np.asarray(CLEAR_B), axis=-1)
         j_cov = face_id >= 0
         both = m_cov & j_cov
@@ -264,7 +265,7 @@ def test_cone_edges_cross_the_images(results):
 def test_the_oracle_is_per_fragment(results):
     """The GLSL images are not Gouraud's: Mesa's own fixed-function image of the coarse
     sphere differs from them by far more than the tolerance (the highlight)."""
-    from tests.mesa_images import render_images
+    from jaxlight.mesa import render_images
 
     by_name = dict(SCENES)
     for name in ("directional_specular", "spot_exponent_local_viewer"):

@@ -20,7 +20,7 @@ import time
 import numpy as np
 import pytest
 
-from tests import mesa_oracle
+from tests.mesa_required import require_mesa
 from tests.render_scenes import render_scenes, shared_plans
 
 pytestmark = pytest.mark.mesa
@@ -59,7 +59,7 @@ def _bucket(n: int) -> int:
 
 
 def _modelview(scene: dict) -> np.ndarray:
-    from tests.mesa_images import look_at
+    from jaxlight.mesa import look_at
 
     if "camera" in scene:
         c = scene["camera"]
@@ -100,8 +100,8 @@ def _jaxlight_all(scenes: list[dict]):
 
 @pytest.fixture(scope="module")
 def results():
-    mesa_oracle.require_mesa()
-    from tests.mesa_images import render_images
+    require_mesa()
+    from jaxlight.mesa import render_images
 
     scenes = [padded(s) for _, s in SCENES]
     t0 = time.perf_counter()

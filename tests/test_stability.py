@@ -515,13 +515,13 @@ RASTER_SCENES = {"degenerate": raster_scene(), "coordinates 1e-4": raster_scene(
 
 @pytest.fixture(scope="module")
 def raster_results():
-    from tests import mesa_oracle
+    from tests.mesa_required import require_mesa
 
-    mesa_oracle.require_mesa()
+    require_mesa()
     from jaxlight import raster, transform
     from jaxlight.raster import RasterPlan
     from jaxlight.render import rasterize_scene, render
-    from tests.mesa_images import render_images
+    from jaxlight.mesa import render_images
 
     variants = [{**s, "clear_color": list(c)} for s in RASTER_SCENES.values() for c in (CLEAR_A, CLEAR_B)]
     mesa = render_images(variants)
