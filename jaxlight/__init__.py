@@ -7,6 +7,7 @@ The pieces, each usable alone: :mod:`~jaxlight.state` (the GL state as pytrees),
 composition), :mod:`~jaxlight.scene` (scene files).
 """
 
+from ._version import __version__
 from .features import Features, LightKey, features_of
 from .lighting import Shaded, shade
 from .state import (

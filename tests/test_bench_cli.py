@@ -1,4 +1,4 @@
-"""``jaxlight bench`` / ``python -m benchmarks``: a smoke run at the smallest sizes writes a
+"""``jaxlight bench`` / ``python -m jaxlight.bench``: a smoke run at the smallest sizes writes a
 well-formed report (JSON of every measurement, Markdown, PNG plots); the report's pieces on
 their own; the command's errors."""
 
@@ -72,7 +72,7 @@ def test_report_markdown_links_existing_plots_and_embeds_the_suites(smoke):
 
 
 def test_pareto_front():
-    from benchmarks.report import pareto_front
+    from jaxlight.bench.report import pareto_front
 
     pts = [(1.0, 5.0), (2.0, 3.0), (3.0, 4.0), (0.5, 10.0), (4.0, 0.0)]
     assert pareto_front(pts) == [3, 0, 1, 4]  # (3, 4) is beaten by (2, 3)
@@ -80,7 +80,7 @@ def test_pareto_front():
 
 def test_image_pareto_plot_and_flattening(tmp_path):
     """The image plot (not drawn at size smoke) and the flattening of nested timings."""
-    from benchmarks import report
+    from jaxlight.bench import report
 
     t = lambda ms: {"median_ms": ms, "min_ms": ms * 0.9, "max_ms": ms * 1.2, "repeats": 5}
     res = {"machine": {"cpu": "x", "cores": 2, "jax": "0", "backend": "cpu", "devices": ["cpu:0"]},
@@ -111,7 +111,7 @@ def test_bench_errors_name_the_option(argv, message, capsys, tmp_path):
 
 
 def test_absent_suites_are_skipped_with_a_note(tmp_path):
-    from benchmarks import __main__ as driver
+    from jaxlight.bench import driver
 
     st = driver.run_suite("fit", "smoke", tmp_path, tmp_path) if not driver._module_exists("fit") else None
     if st is not None:

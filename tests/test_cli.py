@@ -126,3 +126,40 @@ def test_help_and_no_command(capsys):
     assert "shade" in capsys.readouterr().out
     assert main([]) == 2
     _assert_one_line_error(capsys)
+
+
+def test_version(capsys):
+    import importlib.metadata
+
+    import jaxlight
+
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out == f"jaxlight {jaxlight.__version__}\n"
+    # the one place the version is written is jaxlight/_version.py; the installed metadata reads it
+    assert jaxlight.__version__ == importlib.metadata.version("jaxlight")
+    assert jaxlight.__version__.count(".") >= 2 and jaxlight.__version__[0].isdigit()
+
+
+def test_help_and_usage_errors_do_not_import_the_subcommands_heavy_parts():
+    """``jaxlight --help`` and a usage error need only the dispatcher: the subcommand modules
+    import ``fit`` (optimistix), the demo scene, the benchmarks and the Mesa harness only when
+    they run."""
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent("""
+        import sys
+        import jaxlight
+        before = set(sys.modules)
+        from jaxlight.cli import main
+        assert main(["render"]) == 2
+        assert main(["fit", "--help"]) == 0
+        heavy = ("fit", "optimistix", "jaxlight.demo", "jaxlight.bench", "jaxlight.mesa", "matplotlib")
+        new = sorted(m for m in set(sys.modules) - before if m.split(".")[0] in heavy or m in heavy
+                     or m.startswith(("jaxlight.bench", "jaxlight.mesa")))
+        assert not new, new
+        print("ok")
+    """)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stdout + proc.stderr

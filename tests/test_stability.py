@@ -9,7 +9,7 @@ Extends, without repeating, ``test_safe.py`` (the safe functions alone), ``test_
 ``test_raster_soft.py`` (two sigma/gamma pairs): here the whole kernel runs on the issue's
 grids. Inputs are float32-representable (rounded once, given to both sides), so a float32
 error is the kernel's arithmetic, not the rounding of the input. The wide sweeps (more
-values, more cells) are in ``benchmarks/bench_accuracy.py``'s report.
+values, more cells) are in ``jaxlight/bench/bench_accuracy.py``'s report.
 """
 
 from __future__ import annotations

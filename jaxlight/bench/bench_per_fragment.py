@@ -1,11 +1,11 @@
 """Per-fragment against per-vertex shading at 512^2, beside Mesa running the same equation
 as a GLSL fragment shader (and Mesa's fixed-function, per-vertex pipeline).
 
-    python -m benchmarks.bench_per_fragment [--out bench_out] [--meshes 2k,20k,200k] [--res 512]
+    python -m jaxlight.bench.bench_per_fragment [--out bench_out] [--meshes 2k,20k,200k] [--res 512]
 
-The scene is ``benchmarks.bench_render``'s (a UV sphere of about 2k, 20k and 200k
-triangles, back faces culled, two directional lights with specular). For each mesh, in one
-process:
+The scene is the rendering benchmark's (:mod:`.sphere_scene`: a UV sphere of about 2k, 20k
+and 200k triangles, back faces culled, two directional lights with specular). For each mesh,
+in one process:
 
 * jaxlight, hard mode: a frame is two jitted calls, rasterize (with a plan measured
   beforehand; the same for both shadings) and shade + blend (``render`` with the fragments,
@@ -13,8 +13,8 @@ process:
   precomputed: light + interpolate + blend) is the part the option changes.
   Compile time apart; medians of repeats after a warm-up call.
 * Mesa llvmpipe (OSMesa, ``RGBA32F`` FBO): fixed-function (per-vertex lighting,
-  ``tests.mesa_images.render_images_timed``) and the per-fragment GLSL program of
-  ``tests.mesa_glsl`` (``render_images_glsl_timed``): clear + draw + glFinish per frame.
+  ``jaxlight.mesa.render_images_timed``) and the per-fragment GLSL program of
+  ``jaxlight.mesa`` (``render_images_glsl_timed``): clear + draw + glFinish per frame.
 * Agreement of jaxlight's per-fragment image with Mesa's GLSL image (max |difference| where
   both cover a pixel, and the fraction of pixels whose coverage agrees).
 """
@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.bench_render import MESHES, scene_dict
-from benchmarks.common import machine, write_results
+from .measure import machine, write_results
+from .sphere_scene import MESHES, scene_dict
 
 TARGET_S = 1.5  # seconds of timed repeats per measurement (at least MIN_REPEATS)
 MIN_REPEATS, MAX_REPEATS = 3, 50
@@ -89,14 +89,13 @@ def bench_jax(d: dict) -> tuple[dict, np.ndarray]:
 
 
 def bench_mesa(d: dict) -> dict:
-    from tests.mesa_glsl import glsl_unavailable_reason, render_images_glsl_timed
-    from tests.mesa_images import render_images_timed
+    from .. import mesa
 
-    reason = glsl_unavailable_reason()
+    reason = mesa.unavailable_reason(needs="glsl")
     if reason:
-        return {"skipped": reason}
+        return {"skipped": f"Mesa unavailable: {reason}"}
     out = {}
-    for name, fn in (("fixed_function", render_images_timed), ("glsl_per_fragment", render_images_glsl_timed)):
+    for name, fn in (("fixed_function", mesa.render_images_timed), ("glsl_per_fragment", mesa.render_images_glsl_timed)):
         first = fn(d, repeats=3, warmup=1)
         repeats = int(max(MIN_REPEATS, min(MAX_REPEATS, math.floor(TARGET_S / max(first["median"], 1e-6)))))
         r = fn(d, repeats=repeats, warmup=3)

@@ -1,7 +1,7 @@
 """Per-vertex lighting throughput: jaxlight (float32, jitted, specialised) against a
 vectorised float32 NumPy implementation of the same equation, in the same process.
 
-    python -m benchmarks.bench_lighting [--quick] [--out bench_out]
+    python -m jaxlight.bench.bench_lighting [--quick] [--out bench_out]   (or: jaxlight bench --only lighting)
 
 Reports, per vertex count (10^4, 10^5, 10^6) and light set-up (one directional light with
 specular; eight attenuated spot lights with specular and a local viewer): compile time
@@ -23,8 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxlight as jl
-from benchmarks.common import bandwidth_gbps, compile_seconds, machine, peak_rss_mib, timed, write_results
-from benchmarks.numpy_lighting import numpy_shade
+from ..reference import numpy_shade
+from .measure import bandwidth_gbps, compile_seconds, machine, peak_rss_mib, timed, write_results
 
 SHINY = jl.Material(specular=(0.8, 0.8, 0.8, 1.0), shininess=20.0)
 

@@ -1,13 +1,13 @@
-"""The benchmark suite's one entry point (also ``jaxlight bench``).
+"""The benchmark suite's driver: ``jaxlight bench`` and ``python -m jaxlight.bench``.
 
-    python -m benchmarks [--quick | --size smoke|quick|full] [--out bench_out]
-                         [--only SUITE ...] [--skip SUITE ...]
+    jaxlight bench [--quick | --size smoke|quick|full] [--out bench_out]
+                   [--only SUITE ...] [--skip SUITE ...]
 
 Runs each suite in a fresh interpreter (so that one suite's peak memory, x64 setting or
 crash is its own) and writes into ``--out``:
 
-* each suite's own ``<suite>.json`` and ``<suite>.md`` (as ``python -m benchmarks.<module>``
-  writes them);
+* each suite's own ``<suite>.json`` and ``<suite>.md`` (as ``python -m
+  jaxlight.bench.<module>`` writes them);
 * ``report.json``: every measurement, flattened, each with the machine (CPU model, cores,
   JAX version, backend, devices), median / min / max of the repeats after warm-up, the
   compile time measured apart and the peak resident memory of the process that measured it;
@@ -17,7 +17,8 @@ crash is its own) and writes into ``--out``:
 
 Suites (in this order): ``lighting`` (``bench_lighting``), ``render`` (``bench_render``),
 ``accuracy`` (``bench_accuracy``), ``per_fragment`` (``bench_per_fragment``) and ``fit``
-(``bench_fit``); a suite whose module is absent is skipped with a note. Sizes: ``smoke``
+(``bench_fit``); a suite whose module is absent, or that needs an optional dependency that
+is not installed (:mod:`.optional`), is skipped with a note. Sizes: ``smoke``
 (seconds: the smallest sizes, for the tests; render, per_fragment, fit and the images of
 accuracy are skipped),
 ``quick`` (under 5 minutes on the 2-core development machine) and ``full`` (under an hour).
@@ -38,7 +39,9 @@ import time
 import traceback
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
+from .optional import missing
+
+HERE = Path(__file__).resolve().parent
 SIZES = ("smoke", "quick", "full")
 SUITES = ("lighting", "render", "accuracy", "per_fragment", "fit")
 MODULES = {"lighting": "bench_lighting", "render": "bench_render", "accuracy": "bench_accuracy",
@@ -49,14 +52,14 @@ TIMEOUT_S = {"smoke": 300, "quick": 240, "full": 2400}
 
 # ----------------------------------------------------------------------------- one suite
 def _lighting(size: str, out: Path) -> None:
-    from benchmarks import bench_lighting as B
+    from . import bench_lighting as B
 
     if size == "quick":
         B.main(["--quick", "--out", str(out)])
     elif size == "full":
         B.main(["--out", str(out)])
     else:  # smoke: the smallest case, same schema
-        from benchmarks.common import bandwidth_gbps, machine, peak_rss_mib, write_results
+        from .measure import bandwidth_gbps, machine, peak_rss_mib, write_results
 
         bandwidth = bandwidth_gbps(mib=16)
         cases = [B.bench_case("1 directional light", B.one_directional(), 1000, 3, bandwidth)]
@@ -65,7 +68,7 @@ def _lighting(size: str, out: Path) -> None:
 
 
 def _render(size: str, out: Path) -> None:
-    from benchmarks import bench_render as B
+    from . import bench_render as B
 
     if size == "smoke":
         raise _Skip("not run at size smoke (one process per renderer and configuration); use --size quick")
@@ -76,7 +79,7 @@ def _render(size: str, out: Path) -> None:
 
 
 def _accuracy(size: str, out: Path) -> None:
-    from benchmarks import bench_accuracy as B
+    from . import bench_accuracy as B
 
     B.main(["--size", size, "--out", str(out)])
 
@@ -88,22 +91,29 @@ def _by_convention(name: str):
     def run(size: str, out: Path) -> None:
         if size == "smoke":
             raise _Skip("not run at size smoke; use --size quick")
-        mod = importlib.import_module(f"benchmarks.{MODULES[name]}")
+        mod = importlib.import_module(f"{__package__}.{MODULES[name]}")
         mod.main((["--quick"] if size == "quick" else []) + ["--out", str(out)])
 
     return run
 
 
 def _per_fragment(size: str, out: Path) -> None:
-    from benchmarks import bench_per_fragment as B  # its options: --meshes, --res (no --quick)
+    from . import bench_per_fragment as B  # its options: --meshes, --res (no --quick)
 
     if size == "smoke":
         raise _Skip("not run at size smoke; use --size quick")
     B.main((["--meshes", "2k", "--res", "256"] if size == "quick" else []) + ["--out", str(out)])
 
 
+def _fit(size: str, out: Path) -> None:
+    why = missing("tqdm")  # fit.solve imports it (its progress bar)
+    if why and size != "smoke":
+        raise _Skip(f"fit needs tqdm: {why}")
+    _by_convention("fit")(size, out)
+
+
 RUNNERS = {"lighting": _lighting, "render": _render, "accuracy": _accuracy, "per_fragment": _per_fragment,
-           "fit": _by_convention("fit")}
+           "fit": _fit}
 
 
 class _Skip(Exception):
@@ -119,7 +129,7 @@ def _peak_rss_mib() -> float:
 def _worker(name: str, size: str, out: Path, status_path: Path) -> int:
     """Run one suite in this process and write its status (``ok`` / ``skipped`` / ``error``)."""
     t0 = time.perf_counter()
-    status = {"suite": name, "module": f"benchmarks.{MODULES[name]}"}
+    status = {"suite": name, "module": f"{__package__}.{MODULES[name]}"}
     try:
         RUNNERS[name](size, out)
         status["status"] = "ok"
@@ -136,13 +146,13 @@ def _worker(name: str, size: str, out: Path, status_path: Path) -> int:
 
 
 def _module_exists(name: str) -> bool:
-    return (REPO / "benchmarks" / f"{MODULES[name]}.py").exists()
+    return (HERE / f"{MODULES[name]}.py").exists()
 
 
 def run_suite(name: str, size: str, out: Path, tmp: Path) -> dict:
     """One suite in a fresh interpreter; its status dict."""
     if not _module_exists(name):
-        return {"suite": name, "status": "skipped", "reason": f"benchmarks/{MODULES[name]}.py does not exist (yet)"}
+        return {"suite": name, "status": "skipped", "reason": f"jaxlight/bench/{MODULES[name]}.py does not exist (yet)"}
     status_path = tmp / f"{name}.status.json"
     env = dict(os.environ)
     import jax  # the parent's compilation cache (tests set one), so warm runs reuse kernels
@@ -154,8 +164,8 @@ def run_suite(name: str, size: str, out: Path, tmp: Path) -> dict:
                        str(jax.config.jax_persistent_cache_min_compile_time_secs))
     t0 = time.perf_counter()
     try:
-        p = subprocess.run([sys.executable, "-m", "benchmarks", "--worker", name, size, str(out), str(status_path)],
-                           cwd=REPO, env=env, capture_output=True, text=True, timeout=TIMEOUT_S[size])
+        p = subprocess.run([sys.executable, "-m", __package__, "--worker", name, size, str(out.resolve()),
+                            str(status_path)], env=env, capture_output=True, text=True, timeout=TIMEOUT_S[size])
     except subprocess.TimeoutExpired:
         return {"suite": name, "status": "error", "reason": f"did not finish within {TIMEOUT_S[size]} s",
                 "wall_s": time.perf_counter() - t0}
@@ -173,7 +183,7 @@ def run_suite(name: str, size: str, out: Path, tmp: Path) -> dict:
 
 # ----------------------------------------------------------------------------- the driver
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog=f"python -m {__package__}", description=__doc__.splitlines()[0])
     p.add_argument("--size", choices=SIZES, default=None, help="smoke (seconds), quick (< 5 min), full (< 1 h; default)")
     p.add_argument("--quick", action="store_true", help="the same as --size quick")
     p.add_argument("--out", type=Path, default=Path("bench_out"), help="the folder to write into (default bench_out)")
@@ -198,7 +208,7 @@ def main(argv=None) -> int:
     suites = [s for s in (args.only or SUITES) if s not in args.skip]
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
-    from benchmarks import report
+    from . import report
 
     t0 = time.perf_counter()
     statuses = []
@@ -216,7 +226,3 @@ def main(argv=None) -> int:
     paths = report.write_report(out, statuses, size=size, wall_s=time.perf_counter() - t0)
     print(f"benchmarks: wrote {', '.join(str(p) for p in paths)}")
     return 0 if all(s["status"] != "error" for s in statuses) else 1
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,6 +1,6 @@
 """Error against run time, each error against an independent reference in the same run.
 
-    python -m benchmarks.bench_accuracy [--size smoke|quick|full] [--out bench_out]
+    python -m jaxlight.bench.bench_accuracy [--size smoke|quick|full] [--out bench_out]
 
 Sizes: ``smoke`` (seconds: the kernel and one stability family, no images), ``quick``
 (512 faces at 64², six soft settings, 10^5 vertices), ``full`` (2k faces at 128², the whole
@@ -8,7 +8,7 @@ sigma x gamma x K grid, 10^4 to 10^6 vertices, wider stability grids).
 
 * **Forward images**: the lit UV sphere of ``bench_render`` (two directional lights, a
   shiny material, back faces culled), drawn by Mesa llvmpipe into an ``RGBA32F`` framebuffer
-  object (``tests.mesa_images.render_images``: the reference) and by jaxlight in hard mode
+  object (``jaxlight.mesa.render_images``: the reference) and by jaxlight in hard mode
   and in soft mode over a sweep of sigma, gamma and faces_per_pixel (K). Per point: max and
   mean absolute error over the image (per pixel the max over RGBA), the share of pixels that
   differ by more than 1/255 (visible in 8 bits) and by more than 1e-4, against the median
@@ -16,7 +16,7 @@ sigma x gamma x K grid, 10^4 to 10^6 vertices, wider stability grids).
   compile and planning apart). ``quick`` sweeps one setting at a time around sigma = 1e-5,
   gamma = 1e-4, K = 8; ``full`` the whole grid.
 * **Lighting kernel**: float32 and float64 (``jax.enable_x64``) against the float64 NumPy
-  reference ``tests/reference.py`` (written from SPEC.md alone), unclamped colours (so the
+  reference ``jaxlight.reference`` (written from SPEC.md alone), unclamped colours (so the
   clamp hides no error), inputs rounded to float32 first (so every side sees the same
   numbers and the error is the kernel's arithmetic), against the median time per call.
 * **Stability sweep** (the wide version of ``tests/test_stability.py``): extreme shininess
@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import compile_seconds, machine, peak_rss_mib, timed, write_results
+from .measure import compile_seconds, machine, peak_rss_mib, timed, write_results
 
 SOFT_CENTER = (1e-5, 1e-4, 8)
 SIGMAS = (1e-3, 1e-4, 1e-5, 1e-6, 1e-7)
@@ -66,23 +66,21 @@ def bench_images(size: str) -> dict:
     import jax
 
     import jaxlight as jl
-    from benchmarks.bench_render import scene_dict
+    from .sphere_scene import scene_dict
     from jaxlight.scene import scene_from_dict
 
     R = importlib.import_module("jaxlight.render")  # the module: ``jaxlight.render`` is the function
-    try:
-        from tests.mesa_images import mesa_images_unavailable_reason, render_images
-    except Exception as e:  # noqa: BLE001
-        return {"skipped": f"tests.mesa_images not importable: {type(e).__name__}: {e}"}
+    from .. import mesa
+
     if size == "smoke":
         return {"skipped": "not at size smoke (each rasterizer kernel compiles for 5-15 s here)"}
-    reason = mesa_images_unavailable_reason()
+    reason = mesa.unavailable_reason(needs="images")
     if reason:
         return {"skipped": f"Mesa unavailable: {reason}"}
     segments, res, _, repeats = SIZES[size]
     d = scene_dict(segments, res)
     t0 = time.perf_counter()
-    ref = render_images([d])[0]
+    ref = mesa.render_images([d])[0]
     mesa_s = time.perf_counter() - t0
     scene = scene_from_dict(d)
     features = jl.features_of(scene.state)
@@ -206,7 +204,7 @@ def bench_kernel(size: str) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from tests.reference import reference_shade
+    from ..reference import reference_shade
 
     _, _, counts, repeats = SIZES[size]
     cases = kernel_cases()
@@ -234,7 +232,7 @@ def bench_kernel(size: str) -> dict:
                 points.append(r)
                 print(f"  kernel {name:40s} {n:>8d} {dtype}: {t['median_ms']:8.3f} ms  max {r['max_abs']:.2e}  "
                       f"mean {r['mean_abs']:.2e}", flush=True)
-    return {"reference": "tests/reference.py (float64 NumPy, from SPEC.md)", "points": points,
+    return {"reference": "jaxlight.reference (float64 NumPy, from SPEC.md)", "points": points,
             "reference_single_run_ms": reference_ms,
             "note": "unclamped colours; inputs rounded to float32 before all three computations"}
 
@@ -330,7 +328,8 @@ def bench_stability(size: str) -> dict:
     import jaxlight as jl
     from jaxlight.scene import scene_from_dict
     from jaxlight.vertex import _shade_vertices
-    from tests.reference import reference_shade
+
+    from ..reference import reference_shade
 
     fams = stability_families(size)
     if size == "smoke":
@@ -410,7 +409,7 @@ def markdown(results: dict) -> str:
         L += [f"{im['title']}. Error per pixel = max over RGBA of |jaxlight - Mesa|; 'differ' = by more than 1/255.",
               "", "| mode | sigma | gamma | K | ms / frame (min-max) | compile (s) | max abs | mean abs | "
               "pixels differ | pixels > 1e-4 | Pareto |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
-        from benchmarks.report import pareto_front
+        from .report import pareto_front
 
         pts = im["points"]
         front = set(pareto_front([(p["time"]["median_ms"], p["mean_abs"]) for p in pts]))

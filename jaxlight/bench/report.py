@@ -6,7 +6,7 @@ draws the plots (matplotlib, Agg) and writes the Markdown report, which embeds e
 own Markdown tables and the plots. Nothing here measures anything.
 
 A *timing* is any dict with ``median_ms`` (and ``min_ms``, ``max_ms``, ``repeats``) in a
-suite's results: that is the convention of ``benchmarks.common.timed`` and of
+suite's results: that is the convention of ``jaxlight.bench.measure.timed`` and of
 ``bench_render``. Each flattened measurement carries the machine of the suite that made it,
 the compile time that belongs to it (``compile_<key>_s`` or ``compile_s`` beside it; None
 where nothing is compiled, as for NumPy, Mesa or Mitsuba) and the nearest peak resident
@@ -21,6 +21,8 @@ import math
 from pathlib import Path
 
 import numpy as np
+
+from .optional import missing
 
 SUITE_TITLES = {"lighting": "Per-vertex lighting", "render": "Rendering", "accuracy": "Error against run time",
                 "per_fragment": "Per-fragment shading", "fit": "Fitting"}
@@ -256,6 +258,7 @@ def _machine_line(m: dict) -> str:
 def write_report(out: Path, statuses: list[dict], *, size: str, wall_s: float) -> list[Path]:
     """Write ``report.json``, ``report.md`` and the plots into ``out``; the paths written."""
     out = Path(out)
+    no_plots = missing("matplotlib")
     suites, all_m, plots, machines = {}, [], {}, {}
     for st in statuses:
         name = st["suite"]
@@ -266,7 +269,7 @@ def write_report(out: Path, statuses: list[dict], *, size: str, wall_s: float) -
             entry["results"] = results
             machines[name] = results.get("machine", {})
             all_m += measurements(name, results)
-            for fname, fn in PLOTS.get(name, []):
+            for fname, fn in [] if no_plots else PLOTS.get(name, []):
                 try:
                     if fn(results, out / fname):
                         plots.setdefault(name, []).append(fname)
@@ -280,7 +283,7 @@ def write_report(out: Path, statuses: list[dict], *, size: str, wall_s: float) -
         suites[name] = entry
     machine = next((m for m in machines.values() if m), {})
     report = {"size": size, "wall_s": wall_s, "machine": machine, "suites": suites, "measurements": all_m,
-              "plots": plots}
+              "plots": plots, "plots_not_drawn": no_plots}
     (out / "report.json").write_text(json.dumps(report, indent=1, default=_json_default))
     (out / "report.md").write_text(markdown(report, out))
     return [out / "report.json", out / "report.md"] + [out / p for ps in plots.values() for p in ps]
@@ -301,6 +304,8 @@ def markdown(report: dict, out: Path) -> str:
          "measured apart; peak memory is the peak resident set of the process that measured (each suite runs in "
          "its own process; `bench_render` runs one per configuration).", "",
          "| suite | status | wall (s) | peak RSS (MiB) | measurements | note |", "|---|---|---:|---:|---:|---|"]
+    if report.get("plots_not_drawn"):
+        L[-2:-2] = [f"Plots not drawn: {report['plots_not_drawn']}.", ""]
     counts = {}
     for m in report["measurements"]:
         counts[m["suite"]] = counts.get(m["suite"], 0) + 1
@@ -313,7 +318,7 @@ def markdown(report: dict, out: Path) -> str:
     for name, st in report["suites"].items():
         if st["status"] != "ok":
             continue
-        L += ["", f"## {SUITE_TITLES.get(name, name)} (`benchmarks/{st.get('module', name).split('.')[-1]}.py`)", ""]
+        L += ["", f"## {SUITE_TITLES.get(name, name)} (`{st.get('module', name).replace('.', '/')}.py`)", ""]
         for p in report["plots"].get(name, []):
             L += [f"![{p}]({p})", ""]
         md = Path(out) / f"{name}.md"

@@ -1,9 +1,9 @@
 """Inverse rendering: error against wall time for each solver, and the albedo race against
 Mitsuba 3's own gradient-descent loop.
 
-    python -m benchmarks.bench_fit [--quick] [--out bench_out] [--no-mitsuba]
+    python -m jaxlight.bench.bench_fit [--quick] [--out bench_out] [--no-mitsuba]
 
-(a) **Solvers.** The problems of :mod:`benchmarks.fit_problems` (a material's diffuse,
+(a) **Solvers.** The problems of :mod:`.fit_problems` (a material's diffuse,
 specular and shininess; a point light's position and colour; a stiff one: shininess 100 on
 a dim diffuse), each on a sphere of about 1k triangles at 64x64 (``--quick``: the first
 problem only, at 32x32: every solver compiles its own programs, and compiling dominates),
@@ -14,7 +14,7 @@ and its history (wall time, loss, parameter values after each step) gives the pa
 error (largest relative error over the freed parameters) and the RMSE against the wall
 time: a Markdown table and a PNG plot (log scales).
 
-(b) **Mitsuba 3 race** (:mod:`benchmarks.fit_mitsuba`): the albedo of a Lambertian sphere
+(b) **Mitsuba 3 race** (:mod:`.fit_mitsuba`): the albedo of a Lambertian sphere
 under a point light, Mitsuba's ``mi.ad.Adam`` loop against jaxlight's fit on the equivalent
 GL set-up (diffuse, quadratic attenuation 1/d^2, the same intensity, no ambient), each from
 its own target; the time to 1e-3 relative albedo error, compile time apart. Both run in this
@@ -36,9 +36,10 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks import fit_mitsuba as race
-from benchmarks import fit_problems
-from benchmarks.common import machine, write_results
+from . import fit_mitsuba as race
+from . import fit_problems
+from .measure import machine, write_results
+from .optional import missing, one_line
 
 SOLVERS = ("lm", "gn", "dogleg", "bfgs", "adam")
 MAX_STEPS = {"lm": 100, "gn": 100, "dogleg": 100, "bfgs": 400, "adam": 1000}
@@ -109,8 +110,9 @@ def solver_section(res: int, segments: int, steps: dict, solvers, problems=fit_p
                  "residuals": int(problem.num_residuals), "setup_s": time.perf_counter() - t0, "solvers": {}}
         for s in solvers:
             t1 = time.perf_counter()
+            why = missing("optax") if s == "adam" else None  # fit's Adam is optax's
             try:
-                r = run_solver(problem, defn["truth"], s, steps[s])
+                r = {"solver": s, "skipped": why} if why else run_solver(problem, defn["truth"], s, steps[s])
             except Exception as e:  # noqa: BLE001 - report and go on
                 r = {"solver": s, "error": f"{type(e).__name__}: {e}"}
             r["bench_s"] = time.perf_counter() - t1
@@ -118,7 +120,8 @@ def solver_section(res: int, segments: int, steps: dict, solvers, problems=fit_p
             print(f"  {defn['name']:12s} {s:7s} " + (
                 f"steps {r['steps']:5d}  wall {r['wall_s'] * 1e3:9.1f} ms  compile {r['compile_s']:6.2f} s  "
                 f"param err {r['param_error']:.2e}  rmse {r['rmse']:.2e}  [{r['code']}]"
-                if "error" not in r else r["error"]), flush=True)
+                if "error" not in r and "skipped" not in r else r.get("error") or f"skipped: {r['skipped']}"),
+                flush=True)
         out.append(entry)
     return out
 
@@ -165,14 +168,16 @@ def race_section(res: int, segments: int, repeats: int, mitsuba: bool, jax_steps
             out["mitsuba"] = f"{mi.__version__} (drjit {dr.__version__}, {mi.variant()}, spp 1, fixed seed)"
             out["DRJIT_LIBLLVM_PATH"] = os.environ.get("DRJIT_LIBLLVM_PATH")
         except Exception as e:  # noqa: BLE001
-            why = f"Mitsuba unavailable: {type(e).__name__}: {e}"
+            why = one_line(f"Mitsuba unavailable: {missing('mitsuba') or f'{type(e).__name__}: {e}'}")
     else:
         why = "--no-mitsuba"
     out["mitsuba_skipped"] = why
 
     contenders = [("jaxlight LM", lambda n: race.jaxlight_race(start, target, "lm", n))]
-    contenders += [(f"jaxlight Adam lr {lr:g}", lambda n, lr=lr: race.jaxlight_race(start, target, "adam", n, lr))
-                   for lr in jax_lrs]
+    out["adam_skipped"] = missing("optax")  # fit's Adam is optax's
+    if not out["adam_skipped"]:
+        contenders += [(f"jaxlight Adam lr {lr:g}", lambda n, lr=lr: race.jaxlight_race(start, target, "adam", n, lr))
+                       for lr in jax_lrs]
     if mi_scene is not None:
         contenders += [(f"Mitsuba Adam lr {lr:g}", lambda n, lr=lr: race.mitsuba_race(mi_scene, 1, lr, n))
                        for lr in mi_lrs]
@@ -239,7 +244,7 @@ def markdown(results: dict) -> str:
     lines = [
         "# Inverse rendering: solvers, and jaxlight against Mitsuba 3", "",
         f"{m['cpu']}, {m['cores']} cores, JAX {m['jax']} ({m['backend']}). "
-        f"`python -m benchmarks.bench_fit{' --quick' if results['quick'] else ''}`; whole run "
+        f"`python -m jaxlight.bench.bench_fit{' --quick' if results['quick'] else ''}`; whole run "
         f"{results['wall_s']:.0f} s. The machine was shared with other engineers' work: the 1-minute load "
         f"average was {results['load_start']:.1f} at the start and {results['load_end']:.1f} at the end "
         "(about 1 is this benchmark alone); treat the times as upper bounds.", "",
@@ -259,8 +264,9 @@ def markdown(results: dict) -> str:
                   "to 1e-2 (steps) | to 1e-3 | to 1e-6 | result |",
                   "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
         for s, r in p["solvers"].items():
-            if "error" in r:
-                lines.append(f"| {s} | — | — | — | — | — | — | — | — | — | {r['error']} |")
+            if "error" in r or "skipped" in r:
+                why = r.get("error") or f"not run: {r['skipped']}"
+                lines.append(f"| {s} | — | — | — | — | — | — | — | — | — | {why} |")
                 continue
             to = [f"{_s(r[f'time_to_{lv:g}_s'])} ({r[f'steps_to_{lv:g}']})" if r[f"time_to_{lv:g}_s"] is not None
                   else "not reached" for lv in ERROR_LEVELS]
@@ -288,6 +294,8 @@ def markdown(results: dict) -> str:
             "scene and BVH, jaxlight's single rasterization) and the targets are outside the clock for both. "
             f"Medians of {rc['repeats']} interleaved repeats (jaxlight LM, jaxlight Adam, Mitsuba at each "
             "learning rate, then again) in one process.", ""]
+        if rc.get("adam_skipped"):
+            lines += [f"jaxlight Adam not run: {rc['adam_skipped']}.", ""]
         if rc.get("mitsuba_skipped"):
             lines += [f"Mitsuba not run: {rc['mitsuba_skipped']}.", ""]
         else:
@@ -350,7 +358,11 @@ def main(argv=None):
                "load_start": load_start, "load_end": os.getloadavg()[0], "wall_s": time.perf_counter() - t0,
                "notes": []}
     args.out.mkdir(parents=True, exist_ok=True)
-    plot(problems, args.out / "fit_solvers.png")
+    no_plot = missing("matplotlib")
+    if no_plot:
+        results["notes"].append(f"fit_solvers.png not drawn: {no_plot}")
+    else:
+        plot(problems, args.out / "fit_solvers.png")
     md = markdown(results)
     write_results(args.out, "fit", results, md)
     shutil.rmtree(cache, ignore_errors=True)
