@@ -38,7 +38,11 @@ SOLVERS = ("lm", "gn", "dogleg", "bfgs", "adam")
 LINEAR_SOLVERS = ("auto", "qr", "lsmr", "normal_cg")
 MATRIX_FREE_ABOVE = 64  # "auto" solves matrix-free (LSMR) above this many raw parameters
 
-_CODE_NAMES = {int(item._value): name for name, item in optx.RESULTS._name_to_item.items()}
+# optimistix's outcomes by name (optx.RESULTS's own and those of the lineax.RESULTS it
+# extends), looked up through its public attributes; tests check that they are all named
+_RESULT_NAMES = ("successful", "max_steps_reached", "singular", "breakdown", "stagnation", "conlim",
+                 "nonfinite_input", "nonlinear_max_steps_reached", "nonlinear_divergence", "nonfinite")
+_RESULTS = {name: getattr(optx.RESULTS, name) for name in _RESULT_NAMES if hasattr(optx.RESULTS, name)}
 MESSAGES = {
     "successful": "converged: the steps and the change of the residuals fell below rtol/atol",
     "stalled": "converged to working precision: the loss stopped decreasing",
@@ -49,7 +53,26 @@ MESSAGES = {
     "nonfinite": "a step produced non-finite (NaN or inf) values; the last finite parameters are returned",
     "nonlinear_max_steps_reached": "stopped after max_steps without converging",
     "nonlinear_divergence": "the solver diverged",
+    "unknown_result": "the solver reported an outcome this version of fit does not name",
 }
+
+
+def _result_flags(result) -> jax.Array:
+    """(len(_RESULTS),) bool: which of optimistix's outcomes ``result`` is (traceable)."""
+    return jnp.stack([result == item for item in _RESULTS.values()])
+
+
+def _result_name(flags) -> str:
+    """The name of the outcome :func:`_result_flags` marked."""
+    hit = np.flatnonzero(np.asarray(flags))
+    return list(_RESULTS)[hit[0]] if hit.size else "unknown_result"
+
+
+def _message(code: str) -> str:
+    """fit's message for ``code``, else the first line of optimistix's own."""
+    if code in MESSAGES:
+        return MESSAGES[code]
+    return optx.RESULTS[_RESULTS[code]].split("\n")[0] or code
 
 
 def _linear_solver(name: str, p: int, dtype):
@@ -226,7 +249,7 @@ docstring for when it stops.
         dyn2, _ = eqx.partition(st2, eqx.is_array)
         # everything the loop reads, in one call: no eager dispatch per step on the host
         finite = jnp.isfinite(loss) & jnp.all(jnp.isfinite(y2))
-        return y2, dyn2, done, result._value, loss, finite, problem.natural_flat(y2)
+        return y2, dyn2, done, _result_flags(result), loss, finite, problem.natural_flat(y2)
 
     compiled = jax.jit(step).lower(u, dynamic, args).compile()
     layout = [(k, np.shape(v)) for k, v in problem.values(u).items()]
@@ -264,7 +287,7 @@ docstring for when it stops.
             losses.append(loss)
             bar.update(1)
             bar.set_postfix(loss=f"{loss:.4e}")
-            name = _CODE_NAMES.get(int(result), "successful")
+            name = _result_name(result)
             if name != "successful":
                 code = name
                 break
@@ -338,11 +361,7 @@ def _finish(problem: Problem, u, args, steps: int, wall: float, compile_time: fl
     psnr = float(10 * np.log10(1.0 / rmse**2)) if rmse > 0 else float("inf")
     states = problem.states(u)
     scenes = [eqx.tree_at(lambda s: s.state, v.scene, st) for v, st in zip(problem.views, states)]
-    message = MESSAGES.get(code, "")
-    if code not in MESSAGES:
-        idx = next(int(it._value) for n, it in optx.RESULTS._name_to_item.items() if n == code)
-        message = optx.RESULTS._index_to_message[idx].split("\n")[0] or code
-    message = f"{message} ({steps} steps, rmse {rmse:.3g})"
+    message = f"{_message(code)} ({steps} steps, rmse {rmse:.3g})"
     return Result(state=states[0], states=states, scenes=scenes, values=values, stderr=stderr, rmse=rmse,
                   psnr=psnr, steps=steps, wall_time=wall, compile_time=compile_time, code=code, message=message,
                   history=history, warnings=warnings, loss=loss, u=np.asarray(u), notes=list(problem.notes))

@@ -464,3 +464,26 @@ def test_levenberg_marquardt_starts_its_damping_at_the_curvature_along_the_gradi
         # g = A^T r is zero up to rounding: where it is exactly zero the step size stays 1
         assert np.isfinite(float(state.search_state.step_size))
         assert np.all(np.isfinite(np.asarray(state.y_eval)))
+
+
+def test_every_optimistix_result_code_and_message_through_its_public_api():
+    """fit names optimistix's outcomes through optx.RESULTS's public attributes only: every
+    outcome is named (a new one in a later optimistix fails here), each name's flags map
+    back to it, in and out of jit, and a code fit has no message of its own for reports
+    optimistix's first line."""
+    import optimistix as optx
+
+    from fit import solver
+
+    assert len(solver._RESULTS) == len(optx.RESULTS)
+    names = list(solver._RESULTS)
+    flags = jax.jit(lambda i: jnp.stack([solver._result_flags(item) for item in solver._RESULTS.values()])[i])
+    for i, name in enumerate(names):
+        item = getattr(optx.RESULTS, name)
+        assert solver._result_name(solver._result_flags(item)) == name
+        assert solver._result_name(flags(i)) == name
+        first = optx.RESULTS[item].split("\n")[0]
+        assert solver._message(name) == solver.MESSAGES.get(name, first or name)
+    assert solver._message("singular").startswith("A linear solver returned non-finite")
+    assert solver._result_name(np.zeros(len(names), bool)) == "unknown_result"
+    assert solver._message("unknown_result") == solver.MESSAGES["unknown_result"]
