@@ -134,6 +134,8 @@ def markdown(results: dict) -> str:
             f"{pf['frame']['median_ms'] / mgl:.1f}x | {ag.get('max_abs', float('nan')):.1e} | "
             f"{100 * ag.get('coverage_agree', float('nan')):.3f}% | "
             f"{r['jax']['rasterize_compile_s']:.1f} / {pv['compile_s']:.1f} / {pf['compile_s']:.1f} |")
+    skipped = sorted({r["mesa"]["skipped"] for r in results["rows"] if r["mesa"].get("skipped")})
+    lines += [""] + [f"Mesa not measured: {why}." for why in skipped] if skipped else []
     return "\n".join(lines) + "\n"
 
 
