@@ -72,6 +72,6 @@ def child_env(driver: str, threads: Any = ORACLE_THREADS) -> dict[str, str]:
 def run_child(kind: str, args: list[str], driver: str, timeout: float,
               threads: Any = ORACLE_THREADS) -> subprocess.CompletedProcess:
     """Run the ``kind`` child (``"vertex"``, ``"image"`` or ``"glsl"``) with ``args``."""
-    # -P: nothing of the current folder on the child's sys.path
+    # -P: the child does not search the current folder for modules
     cmd = [sys.executable, "-P", "-c", _BOOT, str(_PACKAGE / "__init__.py"), str(_PACKAGE), kind, *args]
     return subprocess.run(cmd, env=child_env(driver, threads), capture_output=True, text=True, timeout=timeout)
