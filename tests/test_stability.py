@@ -1,5 +1,5 @@
 """Stability on stiff and extreme inputs (issue 5, item 3): for each case the forward value is
-finite and correct against the float64 NumPy reference (``tests/reference.py``) or Mesa, the
+finite and correct against the float64 NumPy reference (``jaxlight/reference/``) or Mesa, the
 gradient is finite and matches central finite differences in float64 where it exists, and
 where a case has no well-defined answer the documented choice (SPEC.md, MESA_NOTES.md,
 README "Numerics") is asserted.
@@ -9,7 +9,7 @@ Extends, without repeating, ``test_safe.py`` (the safe functions alone), ``test_
 ``test_raster_soft.py`` (two sigma/gamma pairs): here the whole kernel runs on the issue's
 grids. Inputs are float32-representable (rounded once, given to both sides), so a float32
 error is the kernel's arithmetic, not the rounding of the input. The wide sweeps (more
-values, more cells) are in ``benchmarks/bench_accuracy.py``'s report.
+values, more cells) are in ``jaxlight/bench/bench_accuracy.py``'s report.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from jax.flatten_util import ravel_pytree
 import jaxlight as jl
 from jaxlight.scene import scene_from_dict
 from jaxlight.vertex import _shade_vertices
-from tests.reference import reference_shade
+from jaxlight.reference import reference_shade
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -515,13 +515,13 @@ RASTER_SCENES = {"degenerate": raster_scene(), "coordinates 1e-4": raster_scene(
 
 @pytest.fixture(scope="module")
 def raster_results():
-    from tests import mesa_oracle
+    from tests.mesa_required import require_mesa
 
-    mesa_oracle.require_mesa()
+    require_mesa()
     from jaxlight import raster, transform
     from jaxlight.raster import RasterPlan
     from jaxlight.render import rasterize_scene, render
-    from tests.mesa_images import render_images
+    from jaxlight.mesa import render_images
 
     variants = [{**s, "clear_color": list(c)} for s in RASTER_SCENES.values() for c in (CLEAR_A, CLEAR_B)]
     mesa = render_images(variants)
