@@ -10,6 +10,14 @@ A value at its default can remove a term (attenuation 1/0/0, cutoff 180, a black
 When that value is a free parameter (a fit), name it in ``keep`` to keep its term live:
 ``features_of(state, keep={"lights[0].linear_attenuation", "front.specular"})``.
 ``keep={"*"}`` keeps every term of every enabled light.
+
+The key is read from the state's structure (which lights are enabled, the static switches)
+and, where a value decides a term, from that value only when it is concrete: a traced value
+(inside ``jax.grad``, ``jax.jit`` or ``jax.vmap``) counts as live, so differentiating or
+jitting through :func:`features_of` never needs ``keep``. A traced light position makes the
+light's kind (w = 0 directional, else positional) a run-time choice
+(``LightKey.positional is None``). Values are checked where data enters (state construction,
+scene loading), not here.
 """
 
 from __future__ import annotations
@@ -18,9 +26,10 @@ import dataclasses
 import re
 from typing import Iterable
 
+import jax
 import numpy as np
 
-from .state import LightingState, StateError, validate
+from .state import LightingState, StateError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -28,7 +37,7 @@ class LightKey:
     """What one enabled light contributes. ``index`` is its i in GL_LIGHTi."""
 
     index: int
-    positional: bool  # w != 0: VP and d vary per vertex
+    positional: bool | None  # w != 0: VP and d vary per vertex; None: w is traced, decided per value
     spot: bool  # cutoff != 180
     spot_exponent: bool  # spot and exponent != 0 (else the spot factor is a 0/1 cone test)
     attenuated: bool  # positional and (k_c, k_l, k_q) != (1, 0, 0)
@@ -87,14 +96,30 @@ def _parse_keep(keep: Iterable[str], num_lights: int):
     return everything, light_keep, material_keep
 
 
+def _traced(x) -> bool:
+    return isinstance(x, jax.core.Tracer)
+
+
 def _nonzero_rgb(x) -> bool:
-    return bool(np.any(np.asarray(x)[..., :3] != 0))
+    """Can the colour's R, G or B be non-zero? (A traced colour can.)"""
+    return _traced(x) or bool(np.any(np.asarray(x)[..., :3] != 0))
+
+
+def _differs(x, default: float) -> bool:
+    """Can the value differ from ``default``? (A traced value can.)"""
+    return _traced(x) or bool(np.any(np.asarray(x) != default))
+
+
+def _positional(position) -> bool | None:
+    """w != 0 (positional), w = 0 (directional), or None when w is traced."""
+    if _traced(position):
+        return None
+    return bool(np.any(np.asarray(position)[..., 3] != 0))
 
 
 def features_of(state: LightingState, keep: Iterable[str] = ()) -> Features:
-    """Validate ``state`` and derive its static key. ``keep`` names free parameters whose
-    terms must stay live whatever their current value (see the module docstring)."""
-    validate(state)
+    """The static key of ``state``. ``keep`` names free parameters whose terms must stay live
+    whatever their current value (see the module docstring)."""
     everything, light_keep, material_keep = _parse_keep(keep, len(state.lights))
     cm = state.color_material
     cm_front, cm_back = cm.replaces("FRONT"), cm.replaces("BACK")
@@ -120,18 +145,13 @@ def features_of(state: LightingState, keep: Iterable[str] = ()) -> Features:
             def live(name: str) -> bool:
                 return everything or name in kept or _nonzero_rgb(getattr(light, name))
 
-            positional = bool(np.any(np.asarray(light.position)[..., 3] != 0))
-            spot = everything or "spot_cutoff" in kept or bool(np.any(np.asarray(light.spot_cutoff) != 180))
-            spot_exponent = spot and (
-                everything or "spot_exponent" in kept or bool(np.any(np.asarray(light.spot_exponent) != 0))
-            )
+            positional = _positional(light.position)
+            spot = everything or "spot_cutoff" in kept or _differs(light.spot_cutoff, 180)
+            spot_exponent = spot and (everything or "spot_exponent" in kept or _differs(light.spot_exponent, 0))
             att_free = any(f"{n}_attenuation" in kept for n in ("constant", "linear", "quadratic"))
-            att_default = (
-                np.all(np.asarray(light.constant_attenuation) == 1)
-                and np.all(np.asarray(light.linear_attenuation) == 0)
-                and np.all(np.asarray(light.quadratic_attenuation) == 0)
-            )
-            attenuated = positional and (everything or att_free or not bool(att_default))
+            att_default = not (_differs(light.constant_attenuation, 1) or _differs(light.linear_attenuation, 0)
+                               or _differs(light.quadratic_attenuation, 0))
+            attenuated = positional is not False and (everything or att_free or not att_default)
             key = LightKey(
                 index=i,
                 positional=positional,

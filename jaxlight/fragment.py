@@ -49,7 +49,8 @@ from jaxtyping import Array, Bool, Float
 
 from . import raster, safe, transform
 from .features import Features
-from .lighting import Shaded, shade
+from .lighting import Shaded
+from .lighting_cpu import shade_with
 from .state import LightingState
 
 
@@ -132,7 +133,7 @@ def shade_per_fragment(
     ff = front_facing.reshape(-1)
 
     def evaluate(s: LightingState):
-        return colour_sum(shade(features, s, V, n, c), ff, clamp_fragment_color).reshape(lead + (4,))
+        return colour_sum(shade_with("auto", features, s, V, n, c), ff, clamp_fragment_color).reshape(lead + (4,))
 
     out = evaluate(state)
     if not spot_antialias:

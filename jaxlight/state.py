@@ -10,8 +10,8 @@ the others: its diffuse and specular are white, theirs black. Use :meth:`Light.d
 
 Validation (:func:`validate`) checks concrete values against OpenGL's ranges and raises
 :class:`StateError` naming the field path, the value and what is allowed. Nothing is
-clamped. Validation runs whenever a state is specialised (``features_of``), built by the GL
-facade or read from a scene file.
+clamped. Validation runs whenever a :class:`LightingState` is constructed (and so when the GL
+facade builds one or a scene file is read); traced values are skipped.
 """
 
 from __future__ import annotations
@@ -181,6 +181,9 @@ class LightingState(eqx.Module):
     shade_model: str = eqx.field(
         static=True, converter=enum(SHADE_MODELS, "shade_model"), default="SMOOTH"
     )
+
+    def __check_init__(self):
+        validate(self)  # values are checked where a state is built, never inside traced code
 
     @classmethod
     def default(cls, num_lights: int = MAX_LIGHTS, **overrides) -> "LightingState":

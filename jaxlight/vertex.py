@@ -5,42 +5,25 @@ from __future__ import annotations
 
 from typing import Iterable
 
-import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from . import transform
+from . import lighting_cpu, transform
 from .xla import top_level_jit
 from .features import Features, features_of
-from .lighting import Shaded, block_size_for, blocked, light_vertices, tangent_block_size_for
+from .lighting import Shaded, shade
 from .state import LightingState
 
 
-@top_level_jit(static_argnums=0, static_argnames="block_size")
-def _shade_vertices(features: Features, state, modelview, positions, normals, colors, block_size="auto") -> Shaded:
-    if not features.needs_vertex_colors:
-        colors = None
-    elif colors is None:
-        colors = jnp.broadcast_to(state.current_color, normals.shape[:-1] + (4,)).astype(normals.dtype)
-
-    def block(params, positions, normals, colors):
-        state, modelview = params
-        positions, normals = jnp.stack(positions, -1), jnp.stack(normals, -1)
-        V = transform.eye_positions(modelview, positions)
-        n = transform.eye_normals(
-            modelview, normals, normalize=state.normalize, rescale_normal=state.rescale_normal
-        )
-        colors = None if colors is None else jnp.stack(colors, axis=-1)
-        return light_vertices(features, state, _vec3(V), _vec3(n), colors)
-
-    if block_size == "auto":
-        block_size = block_size_for(features)
-    return Shaded(*blocked(block, positions.shape[0], (positions, normals, colors), block_size, (state, modelview),
-                           tangent_block_size_for(features) if block_size is None else None))
-
-
-def _vec3(x):
-    return (x[..., 0], x[..., 1], x[..., 2])
+@top_level_jit(static_argnums=0, static_argnames="evaluation")
+def _shade_vertices(features: Features, state, modelview, positions, normals, colors,
+                    evaluation: str = "auto") -> Shaded:
+    """transform (eye-space V and n, GL_NORMALIZE / GL_RESCALE_NORMAL), then the equation."""
+    if lighting_cpu.resolve(evaluation) == "cpu":
+        return lighting_cpu.shade_transformed(features, state, modelview, positions, normals, colors)
+    V = transform.eye_positions(modelview, positions)
+    n = transform.eye_normals(modelview, normals, normalize=state.normalize, rescale_normal=state.rescale_normal)
+    return shade(features, state, V, n, colors)
 
 
 def shade_vertices(
@@ -52,6 +35,7 @@ def shade_vertices(
     modelview: Float[Array, "4 4"] | None = None,
     keep: Iterable[str] = (),
     features: Features | None = None,
+    evaluation: str = "auto",
 ) -> Shaded:
     """Lit colours of object-space vertices drawn under ``modelview`` (identity by default).
 
@@ -59,6 +43,10 @@ def shade_vertices(
     and glColor do. The kernel is compiled once per static key: pass ``features`` (from
     :func:`jaxlight.features_of`) to reuse one key for a batch or a fit, or ``keep`` to keep
     the terms of free parameters live.
+
+    ``evaluation``: ``"reference"`` evaluates :func:`jaxlight.lighting.shade` (the equation
+    as SPEC.md writes it), ``"cpu"`` the same equation in :mod:`jaxlight.lighting_cpu`'s
+    layout, ``"auto"`` the latter on the CPU backend and the reference elsewhere.
     """
     positions = jnp.asarray(positions, dtype=jnp.result_type(float))
     dtype = positions.dtype
@@ -70,4 +58,4 @@ def shade_vertices(
     modelview = jnp.eye(4, dtype=dtype) if modelview is None else jnp.asarray(modelview, dtype)
     if features is None:
         features = features_of(state, keep)
-    return _shade_vertices(features, state, modelview, positions, normals, colors)
+    return _shade_vertices(features, state, modelview, positions, normals, colors, evaluation=lighting_cpu.resolve(evaluation))

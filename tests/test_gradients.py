@@ -46,10 +46,10 @@ def mesh(n=6, seed=1):
     return P, N, C
 
 
-def loss_fn(features, structure_fn, weights):
+def loss_fn(features, structure_fn, weights, evaluation="auto"):
     def loss(flat, modelview, P, N, C):
         state = structure_fn(flat)
-        out = _shade_vertices(features, state, modelview, P, N, C)
+        out = _shade_vertices(features, state, modelview, P, N, C, evaluation=evaluation)
         parts = [out.front, out.back, out.front_secondary, out.back_secondary]
         return sum(jnp.sum(w * o) for w, o in zip(weights, parts))
     return loss
@@ -71,13 +71,13 @@ def x64():
         yield
 
 
-def _check(state, P, N, C, modelview=None, color_material=None, eps=1e-6, rtol=1e-6, atol=1e-8):
+def _check(state, P, N, C, modelview=None, color_material=None, eps=1e-6, rtol=1e-6, atol=1e-8, evaluation="auto"):
     features = jl.features_of(state, keep={"*"})
     flat, unravel = ravel_pytree(state)
     rng = np.random.default_rng(7)
     weights = [jnp.asarray(rng.uniform(0.5, 1.5, size=(len(P), 4))) for _ in range(4)]
     modelview = jnp.eye(4) if modelview is None else jnp.asarray(modelview)
-    loss = loss_fn(features, unravel, weights)
+    loss = loss_fn(features, unravel, weights, evaluation)
     args = (modelview, jnp.asarray(P), jnp.asarray(N), jnp.asarray(C))
     grads = jax.grad(loss, argnums=(0, 1, 2, 3, 4))(flat, *args)
     fd_state = central_differences(lambda x: float(loss(jnp.asarray(x), *args)), flat, eps)
@@ -96,10 +96,11 @@ def _check(state, P, N, C, modelview=None, color_material=None, eps=1e-6, rtol=1
     return grads
 
 
-def test_gradients_every_parameter_match_finite_differences(x64):
+@pytest.mark.parametrize("evaluation", ["reference", "cpu"])
+def test_gradients_every_parameter_match_finite_differences(x64, evaluation):
     state = general_state()
     P, N, C = mesh()
-    grads = _check(state, P, N, C)
+    grads = _check(state, P, N, C, evaluation=evaluation)
     g_state = grads[0]
     assert np.all(np.isfinite(g_state))
     # Every light and material colour channel that enters the equation has a non-zero gradient.
@@ -188,8 +189,8 @@ def test_no_nan_at_edge_cases(case, dtype):
 
 def one_light_state(clamp=False):
     """One light with every term live (attenuated spot, local viewer, two-sided, separate
-    specular, unclamped, colour material on the front): the one-light kernel's own
-    derivatives, by channel (FaceSum.colors) and in blocks (lighting.blocked)."""
+    specular, unclamped, colour material on the front): the CPU evaluation's one-light
+    derivatives, by channel (FaceSum.colors) and in blocks (blocks.blocked)."""
     s = general_state()
     s = jl.LightingState.default(
         lighting=True, front=s.front, back=s.back, light_model=s.light_model, clamp_vertex_color=clamp,
@@ -205,44 +206,3 @@ def test_gradients_one_light_by_channel_match_finite_differences(x64):
     assert len(jl.features_of(state).lights) == 1
     P, N, C = mesh(8, seed=3)
     _check(state, P, N, C)
-
-
-@pytest.mark.parametrize("clamp", [False, True])
-def test_one_light_derivative_in_blocks_equals_one_pass(x64, monkeypatch, clamp):
-    """Above lighting.TANGENT_BLOCK_SIZE vertices the value is one pass and the derivative
-    runs in blocks (with padding: 10 vertices in blocks of 4): the same gradient and JVP as
-    the derivative in one pass, and (unclamped) as central differences."""
-    from jaxlight import lighting
-
-    state = one_light_state(clamp)
-    features = jl.features_of(state, keep={"*"})
-    P, N, _ = mesh(10, seed=5)
-    V, n = jnp.asarray(P), jnp.asarray(N)
-    w = jnp.asarray(np.random.default_rng(2).uniform(0.5, 1.5, size=(10, 4)))
-    flat, unravel = ravel_pytree(state)
-
-    def run(tangent_block):
-        monkeypatch.setattr(lighting, "TANGENT_BLOCK_SIZE", tangent_block)
-
-        def loss(flat, V, n):
-            out = lighting.shade(features, unravel(flat), V, n, jnp.ones((10, 4)) * 0.7)
-            return jnp.sum(w * out.front) + jnp.sum(w * out.back) + jnp.sum(out.front_secondary)
-
-        g = jax.jit(jax.grad(loss, argnums=(0, 1, 2)))(flat, V, n)
-        d = jnp.asarray(np.random.default_rng(4).normal(size=flat.shape))
-        _, t = jax.jit(lambda f: jax.jvp(lambda x: loss(x, V, n), (f,), (d,)))(flat)
-        scans = (str(jax.make_jaxpr(jax.grad(loss))(flat, V, n)).count("scan["),
-                 str(jax.make_jaxpr(loss)(flat, V, n)).count("scan["))
-        return g, t, loss, scans
-
-    g_blocks, t_blocks, loss, scans = run(4)
-    assert scans[0] >= 1 and scans[1] == 0  # blocks in the derivative only
-    g_one, t_one, _, scans = run(None)
-    assert scans == (0, 0)
-    for a, b in zip(g_blocks, g_one):
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-13)
-    np.testing.assert_allclose(t_blocks, t_one, rtol=1e-12)
-    if not clamp:  # (clamped, an alpha of exactly 1 has the one-sided slope 1: documented)
-        fd = central_differences(lambda x: float(loss(jnp.asarray(x), V, n)), flat, 1e-6)
-        np.testing.assert_allclose(g_blocks[0], fd, rtol=1e-6, atol=1e-8)
-    assert all(np.all(np.isfinite(np.asarray(g))) for g in g_blocks)

@@ -1,8 +1,9 @@
-"""The lighting kernel against the float64 NumPy reference of SPEC.md (jaxlight/reference/):
-fixed conformance scenes and random valid scenes (hypothesis), float64 to 1e-12 and float32
-to 1e-5 relative; batching with vmap."""
+"""The lighting equation (jaxlight.lighting, the reference evaluation) against the float64
+NumPy reference of SPEC.md: fixed conformance scenes and random valid scenes (hypothesis),
+float64 to 1e-12 and float32 to 1e-5 relative; batching with vmap. The CPU evaluation
+(jaxlight.lighting_cpu) is held to the same on the conformance scenes here and to the
+reference evaluation in tests/test_lighting_cpu.py."""
 
-import re
 
 import jax
 import jax.numpy as jnp
@@ -18,11 +19,12 @@ from tests.scenes import conformance_scenes, random_scene
 KEYS = ("front", "back", "front_secondary", "back_secondary")
 
 
-def jaxlight_shade(scene: dict, x64: bool) -> dict[str, np.ndarray]:
+def jaxlight_shade(scene: dict, x64: bool, evaluation: str = "reference") -> dict[str, np.ndarray]:
     with jax.enable_x64(x64):
         s = load_scene(scene)
         m = s.mesh
-        out = jl.shade_vertices(s.state, m.positions, m.normals, m.colors, modelview=s.camera.modelview)
+        out = jl.shade_vertices(s.state, m.positions, m.normals, m.colors, modelview=s.camera.modelview,
+                                evaluation=evaluation)
         result = {"front": np.asarray(out.front, np.float64), "back": np.asarray(out.back, np.float64)}
         zeros = np.zeros_like(result["front"])
         result["front_secondary"] = zeros if out.front_secondary is None else np.asarray(out.front_secondary, np.float64)
@@ -77,12 +79,14 @@ _SEPARATE_SPECULAR_COLOR_MATERIAL = {
 }
 
 
+@pytest.mark.parametrize("evaluation", ["reference", "cpu"])
 @pytest.mark.parametrize("name,scene", [(n, s) for n, s, _ in SCENES], ids=[n for n, _, _ in SCENES])
-def test_conformance_scenes_match_reference(name, scene):
+def test_conformance_scenes_match_reference(name, scene, evaluation):
     expected = reference_shade(scene)
-    assert_close(jaxlight_shade(scene, x64=True), expected, rtol=1e-12, atol=1e-12, name=name)
+    assert_close(jaxlight_shade(scene, x64=True, evaluation=evaluation), expected, rtol=1e-12, atol=1e-12, name=name)
     mask = decision_margin(scene) > 1e-4
-    assert_close(jaxlight_shade(scene, x64=False), expected, rtol=1e-5, atol=1e-5, mask=mask, name=name)
+    assert_close(jaxlight_shade(scene, x64=False, evaluation=evaluation), expected, rtol=1e-5, atol=1e-5, mask=mask,
+                 name=name)
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -153,24 +157,6 @@ def test_vmap_over_materials_and_lights():
         np.testing.assert_allclose(batched[k], one(diffuse[k], positions[k]), rtol=1e-6, atol=1e-7)
 
 
-def test_large_inputs_are_blocked_and_match_unblocked():
-    """Above BLOCK_SIZE vertices the kernel runs in a scan over blocks, padded: same result."""
-    from jaxlight.vertex import _shade_vertices
-
-    state = jl.LightingState.default(lighting=True, front=jl.Material(specular=(1, 1, 1, 1), shininess=10.0),
-                                     light_model=jl.LightModel(two_side=True, local_viewer=True))
-    state = state.with_light(0, enabled=True, position=(1, 1, 1, 1), spot_cutoff=60.0, linear_attenuation=0.1)
-    rng = np.random.default_rng(1)
-    P = jnp.asarray(rng.uniform(-1, 1, (1000, 3)) + np.array([0, 0, -2]), jnp.float32)
-    N = jnp.asarray(rng.normal(size=(1000, 3)), jnp.float32)
-    f = jl.features_of(state)
-    whole = _shade_vertices(f, state, jnp.eye(4), P, N, None, block_size=4096)
-    blocks = _shade_vertices(f, state, jnp.eye(4), P, N, None, block_size=96)  # 11 blocks, padded
-    for a, b in zip(whole, blocks):
-        if a is not None:
-            np.testing.assert_array_equal(a, b)
-
-
 def test_compiler_options_follow_the_cpu_and_the_environment(monkeypatch):
     """512-bit vectors exactly where /proc/cpuinfo reports AVX-512F; JAXLIGHT_VECTOR_WIDTH
     overrides (0 = XLA's default); a bad value is an error that names it; the options
@@ -215,105 +201,3 @@ def test_top_level_jit_uses_the_options_only_at_the_top(monkeypatch):
     np.testing.assert_allclose(top, 2 * np.sin(np.asarray(x)), rtol=1e-6)
     np.testing.assert_allclose(inner, 3 * np.sin(np.asarray(x)), rtol=1e-6)
     np.testing.assert_allclose(g, 2 * np.cos(np.asarray(x)), rtol=1e-6)
-
-
-def test_lights_of_one_key_are_batched_and_match_one_at_a_time(monkeypatch):
-    """Several lights of one key run as one vmapped batch (``lighting.light_groups``): seven
-    lights in three keys (four attenuated spots, two directional, one attenuated point) with
-    ambient terms, two-sided: float64 colours and their gradients equal those computed one
-    light at a time (the random-scene tests hold both to the NumPy reference)."""
-    from jaxlight import lighting
-
-    with jax.enable_x64(True):
-        state = jl.LightingState.default(
-            lighting=True, front=jl.Material(specular=(0.5, 0.5, 0.5, 1), shininess=12.0),
-            light_model=jl.LightModel(two_side=True, local_viewer=True))
-        for i in range(4):
-            a = 2 * np.pi * i / 4
-            state = state.with_light(i, enabled=True, position=(2 * np.cos(a), 2 * np.sin(a), 1.0, 1.0),
-                                     ambient=(0.05, 0.04, 0.03, 1), diffuse=(0.4, 0.3, 0.2, 1),
-                                     specular=(0.3, 0.3, 0.3, 1), spot_direction=(-np.cos(a), -np.sin(a), -1.5),
-                                     spot_cutoff=50.0, spot_exponent=4.0, linear_attenuation=0.2)
-        state = state.with_light(4, enabled=True, position=(0.3, 0.5, 1.0, 0.0), diffuse=(0.2, 0.2, 0.5, 1),
-                                 ambient=(0.02, 0.02, 0.02, 1))
-        state = state.with_light(5, enabled=True, position=(-0.3, 0.2, 1.0, 0.0), diffuse=(0.5, 0.2, 0.2, 1),
-                                 ambient=(0.1, 0.1, 0.1, 1))
-        state = state.with_light(6, enabled=True, position=(0, 1, 0, 1), diffuse=(0.3, 0.6, 0.3, 1),
-                                 quadratic_attenuation=0.5)
-        features = jl.features_of(state)
-        assert [len(g) for g in lighting.light_groups(features)] == [3, 1, 2, 1]
-        rng = np.random.default_rng(3)
-        V = jnp.asarray(rng.uniform(-1, 1, (40, 3)) + np.array([0, 0, -3]))
-        n = rng.normal(size=(40, 3))
-        n = jnp.asarray(n / np.linalg.norm(n, axis=1, keepdims=True))
-
-        def run():
-            colours = jax.jit(lambda s: lighting.shade(features, s, V, n))(state)
-            grad = jax.jit(jax.grad(lambda s: jnp.sum(jnp.stack([lighting.shade(features, s, V, n).front,
-                                                                  lighting.shade(features, s, V, n).back]) ** 2)))(state)
-            return colours, grad
-
-        batched = run()
-        monkeypatch.setattr(lighting, "LIGHTS_PER_GROUP", 1)
-        assert all(len(g) == 1 for g in lighting.light_groups(features))
-        single = run()
-    for a, b in zip(jax.tree_util.tree_leaves(batched), jax.tree_util.tree_leaves(single)):
-        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-13)
-    assert batched[0].front.shape == (40, 4) and np.ptp(np.asarray(batched[0].front)) > 0.1
-
-
-def test_weight_rows_are_not_concatenated():
-    """Several lights' weight rows are written row by row (``lighting.stack_rows``): the
-    same array as jnp.stack, the same derivative, and no per-vertex ``concatenate`` in the
-    compiled kernel (XLA:CPU fused the lights' computations into one, 2.5x slower)."""
-    from jaxlight import lighting
-    from jaxlight.vertex import _shade_vertices
-
-    rows = [jnp.arange(5.0) * (j + 1) for j in range(3)]
-    np.testing.assert_array_equal(lighting.stack_rows(rows), jnp.stack(rows))
-    tangents = [jnp.ones(5) * j for j in range(3)]
-    _, dW = jax.jvp(lighting.stack_rows, (rows,), (tangents,))
-    np.testing.assert_array_equal(dW, jnp.stack(tangents))
-    g = jax.grad(lambda r: jnp.sum(lighting.stack_rows(r) ** 2))(rows)
-    np.testing.assert_allclose(jnp.stack(g), 2 * jnp.stack(rows))
-
-    state = jl.LightingState.default(lighting=True, front=jl.Material(specular=(1, 1, 1, 1), shininess=8.0))
-    state = state.with_light(0, enabled=True, position=(1, 1, 1, 1)).with_light(
-        1, enabled=True, position=(0.2, 0.5, 1, 0), diffuse=(1, 0, 0, 1), specular=(0.5, 0.5, 0.5, 1))
-    features = jl.features_of(state)
-    assert [len(g) for g in lighting.light_groups(features)] == [1, 1]  # two keys: one at a time
-    m = 64
-    text = _shade_vertices.lower(features, state, jnp.eye(4), jnp.ones((m, 3)), jnp.ones((m, 3)), None).compile().as_text()
-    assert re.search(r"= f32\[\d+,64\]\{[^}]*\} (?:fusion|dynamic-update-slice)", text)  # the (k, M) rows
-    assert not re.search(r"= f32\[\d+,64\]\{[^}]*\} concatenate\(", text)
-    assert not re.search(r"concatenate_fusion[.\d]* = f32\[\d+,64\]", text)
-
-
-def test_blocks_value_and_derivative_match_one_pass():
-    """In blocks, the value comes from a loop that overlaps its last block on the one before
-    and the derivative from a padded scan (``lighting.blocked``): both equal the one-pass
-    kernel's in float64, forward and reverse mode, 1000 vertices in blocks of 96."""
-    from jaxlight.vertex import _shade_vertices
-
-    with jax.enable_x64(True):
-        state = jl.LightingState.default(lighting=True, front=jl.Material(specular=(1, 1, 1, 1), shininess=10.0),
-                                         light_model=jl.LightModel(two_side=True, local_viewer=True))
-        state = state.with_light(0, enabled=True, position=(1, 1, 1, 1), spot_cutoff=60.0, linear_attenuation=0.1)
-        state = state.with_light(1, enabled=True, position=(0.3, 1, 1, 0), diffuse=(1, 0, 0, 1))
-        rng = np.random.default_rng(1)
-        P = jnp.asarray(rng.uniform(-1, 1, (1000, 3)) + np.array([0, 0, -2]))
-        N = jnp.asarray(rng.normal(size=(1000, 3)))
-        f = jl.features_of(state)
-
-        def run(block_size):
-            def back(s, P):
-                return _shade_vertices(f, s, jnp.eye(4), P, N, None, block_size=block_size).back
-
-            out = _shade_vertices(f, state, jnp.eye(4), P, N, None, block_size=block_size)
-            grad = jax.grad(lambda s, P: jnp.sum(back(s, P) ** 2), argnums=(0, 1))(state, P)
-            tangent = jax.jvp(lambda P: back(state, P), (P,), (jnp.ones_like(P),))[1]
-            return out, grad, tangent
-
-        whole, blocks = run(4096), run(96)
-    for a, b in zip(jax.tree_util.tree_leaves(whole), jax.tree_util.tree_leaves(blocks)):
-        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-14)
