@@ -27,13 +27,12 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal, Sequence
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import jaxlight
-from jaxlight.render import SoftSettings, plan_scene, rasterize_scene, render
+from jaxlight.pipeline import SoftSettings, plan_scene, rasterize_scene, render
 
 from .errors import FitError
 from .params import FreeSet, Param
@@ -231,8 +230,8 @@ class Problem:
         v = self.views[k]
         target = jnp.asarray(np.where(self.weights[k][..., None], v.target[..., :3], 0.0), jnp.result_type(float))
         weight = jnp.asarray(self.weights[k], target.dtype)
-        scene = dataclasses.replace(v.scene, name="", description="")
-        return (scene, self.fragments[k], target, weight)
+        s = v.scene  # its arrays (the name and description are text, not data)
+        return ((s.state, s.mesh, s.camera, s.settings), self.fragments[k], target, weight)
 
     def _group(self, feats) -> list[_Group]:
         buckets: dict = {}
@@ -265,10 +264,9 @@ class Problem:
         return tuple(g.data for g in self.groups)
 
     def _view_residual(self, features, u_shared, u_view, data, robust=True):
-        scene, fragments, target, weight = data
+        (state, mesh, camera, settings), fragments, target, weight = data
         values = {**self.shared.unpack(u_shared), **self.per_view.unpack(u_view)}
-        state = self.spec.apply(scene.state, values)
-        scene = eqx.tree_at(lambda s: s.state, scene, state)
+        scene = jaxlight.Scene(self.spec.apply(state, values), mesh, camera, settings)
         img = render(scene, self.mode, self.soft, features=features, fragments=fragments,
                      spot_antialias=self.spot_antialias)[..., :3]
         if self.gain:

@@ -3,53 +3,54 @@
 The pieces, each usable alone: :mod:`~jaxlight.state` (the GL state as pytrees),
 :mod:`~jaxlight.features` (its static key), :mod:`~jaxlight.transform`,
 :mod:`~jaxlight.lighting` (the equation), :mod:`~jaxlight.gl` (a GL-style facade),
-:mod:`~jaxlight.raster` (rasterize / interpolate / blend), :mod:`~jaxlight.render` (their
-composition), :mod:`~jaxlight.scene` (scene files).
+:mod:`~jaxlight.raster` (rasterize / interpolate / blend), :mod:`~jaxlight.pipeline` (their
+composition), :mod:`~jaxlight.scene` (scene files). See ``docs/design.md``.
+
+The names below are imported on first use, so that ``import jaxlight`` (and the command
+line's ``--help``) does not load JAX until something needs it.
 """
 
-from ._version import __version__
-from .features import Features, LightKey, features_of
-from .lighting import Shaded, shade
-from .state import (
-    MAX_LIGHTS,
-    ColorMaterial,
-    Light,
-    LightingState,
-    LightModel,
-    Material,
-    StateError,
-    validate,
-)
-from .vertex import shade_vertices
-from .scene import Camera, RenderSettings, Scene, SceneError, load_scene, save_scene, scene_from_dict
-from .render import SoftSettings, plan_scene, rasterize_scene, render
-from .xla import compiler_options
+from __future__ import annotations
 
-__all__ = [
-    "MAX_LIGHTS",
-    "ColorMaterial",
-    "Features",
-    "Light",
-    "LightKey",
-    "LightModel",
-    "LightingState",
-    "Material",
-    "Shaded",
-    "StateError",
-    "features_of",
-    "shade",
-    "shade_vertices",
-    "validate",
-    "Camera",
-    "RenderSettings",
-    "Scene",
-    "SceneError",
-    "load_scene",
-    "save_scene",
-    "scene_from_dict",
-    "SoftSettings",
-    "plan_scene",
-    "rasterize_scene",
-    "render",
-    "compiler_options",
-]
+import importlib
+from typing import TYPE_CHECKING
+
+from ._version import __version__
+
+# name -> the module that defines it
+_EXPORTS = {
+    "Features": "features", "LightKey": "features", "features_of": "features",
+    "Shaded": "lighting", "shade": "lighting",
+    "MAX_LIGHTS": "state", "ColorMaterial": "state", "Light": "state", "LightingState": "state",
+    "LightModel": "state", "Material": "state", "StateError": "state", "validate": "state",
+    "shade_vertices": "vertex",
+    "Camera": "scene", "RenderSettings": "scene", "Scene": "scene", "SceneError": "scene",
+    "load_scene": "scene", "save_scene": "scene", "scene_from_dict": "scene",
+    "SoftSettings": "pipeline", "plan_scene": "pipeline", "rasterize_scene": "pipeline", "render": "pipeline",
+    "compiler_options": "xla",
+}
+
+__all__ = ["__version__", *_EXPORTS]
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'jaxlight' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value  # later lookups skip this function
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))
+
+
+if TYPE_CHECKING:  # what type checkers and IDEs see
+    from .features import Features, LightKey, features_of
+    from .lighting import Shaded, shade
+    from .pipeline import SoftSettings, plan_scene, rasterize_scene, render
+    from .scene import Camera, RenderSettings, Scene, SceneError, load_scene, save_scene, scene_from_dict
+    from .state import MAX_LIGHTS, ColorMaterial, Light, LightingState, LightModel, Material, StateError, validate
+    from .vertex import shade_vertices
+    from .xla import compiler_options

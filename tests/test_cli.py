@@ -95,7 +95,7 @@ def test_missing_scene_and_folder(tmp_path, scene_file, capsys):
 
 def test_render_writes_the_image_render_computes(tmp_path, scene_file, capsys):
     from jaxlight.io import read_image
-    from jaxlight.render import render
+    from jaxlight.pipeline import render
 
     small = dict(SCENE, viewport=[24, 16], projection=[[1.5, 0, 0, 0], [0, 1.5, 0, 0], [0, 0, -1.2, -2.2], [0, 0, -1, 0]])
     path = tmp_path / "small.json"

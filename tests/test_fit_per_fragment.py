@@ -10,7 +10,7 @@ spot axis, so no vertex lies within 2 % of it.
   method can recover the cutoff from it to 1e-2 — and its gradient with respect to the
   cutoff is exactly 0, so Levenberg-Marquardt started at 1.2 ``θ*`` does not move it.
 * Per fragment with ``spot_antialias=True`` (the cone edge box-filtered over one pixel, so
-  the image is differentiable in the cutoff; ``jaxlight.fragment``), Levenberg-Marquardt
+  the image is differentiable in the cutoff; ``jaxlight.per_fragment``), Levenberg-Marquardt
   from the same start recovers ``θ*`` (and the spot exponent, freed too) within 1e-2
   relative.
 
@@ -29,7 +29,7 @@ import pytest
 
 from jaxlight import mesh as jm
 from jaxlight.features import features_of
-from jaxlight.render import rasterize_scene, render
+from jaxlight.pipeline import rasterize_scene, render
 from jaxlight.scene import scene_from_dict
 from jaxlight.mesa import look_at
 

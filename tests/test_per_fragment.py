@@ -31,7 +31,7 @@ import jaxlight as jl
 from jaxlight import mesh as jm
 from jaxlight import raster, transform
 from jaxlight.raster import RasterPlan
-from jaxlight.render import SoftSettings, _render, rasterize_scene, render
+from jaxlight.pipeline import SoftSettings, _render, rasterize_scene, render
 from jaxlight.scene import scene_from_dict
 from jaxlight.reference import reference_shade
 from tests.render_scenes import frustum, translation

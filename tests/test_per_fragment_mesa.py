@@ -146,8 +146,8 @@ def _jaxlight_all(scenes):
     pixel the smallest |v·ŝ - cos cutoff| over the spot lights (float64; inf without spots)."""
     import jax.numpy as jnp
 
-    from jaxlight.fragment import fragment_inputs
-    from jaxlight.render import rasterize_scene, render
+    from jaxlight.per_fragment import fragment_inputs
+    from jaxlight.pipeline import rasterize_scene, render
 
     from .render_scenes import shared_plans
 

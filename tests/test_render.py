@@ -12,7 +12,7 @@ from jax.flatten_util import ravel_pytree
 import jaxlight as jl
 import jaxlight.scene
 from jaxlight import mesh as meshes
-from jaxlight.render import SoftSettings, plan_scene, rasterize_scene, render
+from jaxlight.pipeline import SoftSettings, plan_scene, rasterize_scene, render
 from jaxlight.scene import scene_from_dict
 
 

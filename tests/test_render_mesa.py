@@ -86,7 +86,7 @@ def padded(scene: dict) -> dict:
 
 def _jaxlight_all(scenes: list[dict]):
     """([(image float32 (H, W, 4), face_id (H, W))], number of rasterizer kernels)."""
-    from jaxlight.render import rasterize_scene, render
+    from jaxlight.pipeline import rasterize_scene, render
 
     planned, n_plans = shared_plans(scenes)
     out = []

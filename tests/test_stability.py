@@ -520,7 +520,7 @@ def raster_results():
     require_mesa()
     from jaxlight import raster, transform
     from jaxlight.raster import RasterPlan
-    from jaxlight.render import rasterize_scene, render
+    from jaxlight.pipeline import rasterize_scene, render
     from jaxlight.mesa import render_images
 
     variants = [{**s, "clear_color": list(c)} for s in RASTER_SCENES.values() for c in (CLEAR_A, CLEAR_B)]

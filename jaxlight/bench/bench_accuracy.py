@@ -31,7 +31,6 @@ sigma x gamma x K grid, 10^4 to 10^6 vertices, wider stability grids).
 from __future__ import annotations
 
 import argparse
-import importlib
 import itertools
 import time
 from pathlib import Path
@@ -69,7 +68,7 @@ def bench_images(size: str) -> dict:
     from .sphere_scene import scene_dict
     from jaxlight.scene import scene_from_dict
 
-    R = importlib.import_module("jaxlight.render")  # the module: ``jaxlight.render`` is the function
+    from jaxlight import pipeline as R
     from .. import mesa
 
     if size == "smoke":

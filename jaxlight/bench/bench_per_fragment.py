@@ -56,7 +56,7 @@ def bench_jax(d: dict) -> tuple[dict, np.ndarray]:
     import jax
 
     import jaxlight as jl
-    from jaxlight.render import plan_scene, rasterize_scene, render
+    from jaxlight.pipeline import plan_scene, rasterize_scene, render
     from jaxlight.scene import scene_from_dict
 
     scene = scene_from_dict(d)

@@ -11,7 +11,6 @@ here (no Mesa, no Mitsuba) gives ``{"skipped": reason}``.
 from __future__ import annotations
 
 import glob
-import importlib
 import json
 import math
 import os
@@ -67,11 +66,8 @@ def worker_jax(spec: dict) -> dict:
 
     import jaxlight as jl
 
-    # the submodules by name: ``jaxlight.render`` the attribute is the function
-    R = importlib.import_module("jaxlight.render")
-    raster = importlib.import_module("jaxlight.raster")
-    transform = importlib.import_module("jaxlight.transform")
-    scene_from_dict = importlib.import_module("jaxlight.scene").scene_from_dict
+    from jaxlight import pipeline as R, raster, transform
+    from jaxlight.scene import scene_from_dict
 
     res, mode = spec["res"], spec["mode"]
     d = scene_dict(spec["segments"], res)
@@ -210,7 +206,7 @@ def worker_mitsuba(spec: dict) -> dict:
         mi.set_variant("llvm_ad_rgb")
     except Exception as e:  # noqa: BLE001
         return {"skipped": one_line(f"mitsuba llvm_ad_rgb unavailable: {type(e).__name__}: {e}")}
-    M = importlib.import_module("jaxlight.mesh")
+    from jaxlight import mesh as M
 
     res = spec["res"]
     m = M.sphere(1.0, spec["segments"], spec["segments"] + 1)

@@ -61,7 +61,7 @@ def add_soft_options(p) -> None:
 
 
 def soft_settings(args):
-    """The :class:`~jaxlight.render.SoftSettings` of the soft options (CommandError if bad)."""
+    """The :class:`~jaxlight.pipeline.SoftSettings` of the soft options (CommandError if bad)."""
     for name in ("sigma", "gamma"):
         v = getattr(args, name)
         if not (v > 0 and math.isfinite(v)):

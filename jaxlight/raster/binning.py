@@ -174,3 +174,29 @@ def plan_from_counts(
     pairs = _pow2(max(1, int(math.ceil(total_pairs * margin))))
     clip = 0 if n_clipped == 0 else _pow2(int(math.ceil(n_clipped * margin)))
     return RasterPlan(tile_size=tile_size, pair_capacity=pairs, clip_capacity=clip, classes=tuple(classes))
+
+
+# a plan sized from shapes alone evaluates every primitive against every pixel of every tile
+WORST_CASE_PAIRS = 1 << 25
+
+
+def worst_case_plan(n_primitives: int, width: int, height: int, tile_size: int, clip_capacity: int,
+                    planner: str) -> RasterPlan:
+    """A plan that holds any geometry of these shapes: every primitive in every tile (for
+    traced geometry, which cannot be measured). Refused with a clear error when it would
+    evaluate more than ``WORST_CASE_PAIRS`` (pixel, primitive) pairs."""
+    ntx, nty = tile_grid(width, height, tile_size)
+    tiles = ntx * nty
+    per_tile = _pow2(n_primitives)
+    pairs = tiles * tile_size * tile_size * per_tile
+    if pairs > WORST_CASE_PAIRS:
+        from ._common import CapacityError
+
+        raise CapacityError(
+            f"the geometry is traced (inside jax.jit, jax.grad or jax.vmap) and no plan was given: a plan "
+            f"sized from the shapes alone ({n_primitives} primitives in each of {tiles} tiles of "
+            f"{width}x{height} pixels) would evaluate {pairs:.3g} pixel-primitive pairs (allowed: at most "
+            f"{WORST_CASE_PAIRS:.3g}); pass plan=... measured outside the transformation with {planner} "
+            "(or jaxlight.plan_scene(scene, mode, margin=1.5) for render)")
+    return RasterPlan(tile_size=tile_size, pair_capacity=_pow2(n_primitives * tiles), clip_capacity=clip_capacity,
+                      classes=((per_tile, tiles),))

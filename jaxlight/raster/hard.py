@@ -25,9 +25,10 @@ from ._common import (
     pixel_centres,
     tiles_to_image,
 )
-from .binning import gather_classes, make_pairs, plan_from_counts, tile_counts, tile_grid, tile_ranges
+from .binning import (gather_classes, make_pairs, plan_from_counts, tile_counts, tile_grid, tile_ranges,
+                      worst_case_plan)
 from .fragments import Fragments, RasterPlan
-from .setup import clip_masks, depth_plane, edge_setup, edge_thresholds, hard_primitives
+from .setup import N_SUB, clip_masks, depth_plane, edge_setup, edge_thresholds, hard_primitives
 
 CULL_MODES = ("FRONT", "BACK", "FRONT_AND_BACK")
 FRONT_FACES = ("CCW", "CW")
@@ -237,8 +238,9 @@ def rasterize(
         depth_test: True: LESS against a buffer cleared to 1, ties keep the first submitted
             face; False: the last submitted covering face wins.
         tile_size: binning tile in pixels (ignored when ``plan`` is given).
-        plan: static capacities; measured with :func:`plan_rasterize` when omitted (which
-            needs concrete inputs).  Inside ``jit`` pass one.
+        plan: static capacities; measured with :func:`plan_rasterize` when omitted and the
+            inputs are concrete, sized from the shapes alone when they are traced (every
+            primitive in every tile: fine for small inputs; pass a measured plan for large ones).
 
     Viewport: ``x_w = (x/w + 1) W/2``, ``y_w = (y/w + 1) H/2``, ``z_w = (z/w + 1)/2``; pixel
     centres at half-integers; output row 0 is the top row (window y = H - 1/2).  Coverage,
@@ -251,11 +253,11 @@ def rasterize(
     cull, front_face = _norm_args(cull, front_face)
     if plan is None:
         if is_traced(clip, triangles):
-            raise TypeError(
-                "rasterize under jax.jit needs plan=...: measure one outside jit with "
-                "jaxlight.raster.plan_rasterize(clip, triangles, width, height, ...)"
-            )
-        plan = plan_rasterize(clip, triangles, width, height, cull=cull, front_face=front_face, tile_size=tile_size)
+            m = int(jnp.shape(triangles)[0])  # any face may need clipping: N_SUB fan triangles each
+            plan = worst_case_plan(m * (1 + N_SUB), width, height, tile_size, m, "jaxlight.raster.plan_rasterize")
+        else:
+            plan = plan_rasterize(clip, triangles, width, height, cull=cull, front_face=front_face,
+                                  tile_size=tile_size)
     clip = jnp.asarray(clip)
     triangles = jnp.asarray(triangles, jnp.int32)
     _check_inputs(clip, triangles, width, height)

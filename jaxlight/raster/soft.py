@@ -30,7 +30,8 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from ._common import Capacity, check_capacities, chunked_rows, face_flags, is_traced, materialize, norm_enum, raise_on_overflow
-from .binning import gather_classes, make_pairs, plan_from_counts, tile_counts, tile_grid, tile_ranges
+from .binning import (gather_classes, make_pairs, plan_from_counts, tile_counts, tile_grid, tile_ranges,
+                      worst_case_plan)
 from .fragments import RasterPlan, SoftFragments
 from .soft_geometry import (
     _ndc_per_px,
@@ -301,12 +302,10 @@ def rasterize_soft(
     K = int(faces_per_pixel)
     if K < 1:
         raise ValueError(f"faces_per_pixel must be >= 1, got {faces_per_pixel}")
+    if plan is None and is_traced(clip, triangles, blur_radius):
+        plan = worst_case_plan(int(jnp.shape(triangles)[0]), width, height, tile_size, 0,
+                               "jaxlight.raster.plan_rasterize_soft")
     if plan is None:
-        if is_traced(clip, triangles, blur_radius):
-            raise TypeError(
-                "rasterize_soft under jax.jit needs plan=...: measure one outside jit with "
-                "jaxlight.raster.plan_rasterize_soft(...)"
-            )
         plan = plan_rasterize_soft(
             clip, triangles, width, height, blur_radius=blur_radius, cull=cull,
             front_face=front_face, tile_size=tile_size,

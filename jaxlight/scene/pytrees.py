@@ -94,5 +94,7 @@ class Scene(eqx.Module):
     light_modelview: np.ndarray = eqx.field(
         converter=lambda m: np.asarray(m, dtype=np.float64), default_factory=lambda: np.eye(4)
     )
-    name: str = eqx.field(static=True, default="")
-    description: str = eqx.field(static=True, default="")
+    # free text, not static: a new name must not make a new program (jaxlight's jitted
+    # functions take the scene's parts; jit a whole Scene with eqx.filter_jit)
+    name: str = ""
+    description: str = ""

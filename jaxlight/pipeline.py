@@ -4,11 +4,11 @@
     front/back by facing) -> colour sum (separate specular) -> blend -> (H, W, 4) image
 
 or, with ``shading="PER_FRAGMENT"``, rasterize -> interpolate the eye-space positions,
-normals and colours -> shade the fragments (:mod:`jaxlight.fragment`) -> blend.
+normals and colours -> shade the fragments (:mod:`jaxlight.per_fragment`) -> blend.
 
 Each stage is a function of its own (:mod:`jaxlight.transform`, :mod:`jaxlight.lighting`,
 :mod:`jaxlight.raster`); :func:`render` only wires them together, and
-:func:`rasterize_scene` / :func:`shade_fragments` let a fit rasterize once and re-shade many
+:func:`rasterize_scene` / :func:`fragment_colors` let a fit rasterize once and re-shade many
 times (visibility does not depend on materials or lights).
 """
 
@@ -21,9 +21,9 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from . import raster, safe, transform
+from . import lighting_cpu, raster, safe, transform
 from .features import Features, features_of
-from .fragment import shade_per_fragment
+from .per_fragment import light_fragments
 from .xla import top_level_jit
 from .lighting import Shaded
 from .raster._common import norm_enum
@@ -98,7 +98,7 @@ def rasterize_scene(scene: Scene, mode: Literal["hard", "soft"] = "hard", soft: 
     raise ValueError(f"mode = {mode!r} is not allowed; allowed: 'hard', 'soft'")
 
 
-def shade_fragments(shaded: Shaded, fragments, state: LightingState, settings: RenderSettings,
+def fragment_colors(shaded: Shaded, fragments, state: LightingState, settings: RenderSettings,
                     *, front_facing=None, clip=None, channels: bool = False):
     """Per-pixel (or per-candidate) colours from per-vertex colours: interpolate smooth or
     flat (provoking vertex), pick the back colour on back-facing fragments, add the secondary
@@ -110,7 +110,7 @@ def shade_fragments(shaded: Shaded, fragments, state: LightingState, settings: R
     not with ``clip``), instead of their stack."""
     flat = state.shade_model == "FLAT"
     if channels and clip is not None:
-        raise ValueError("shade_fragments(channels=True) does not take clip=")
+        raise ValueError("fragment_colors(channels=True) does not take clip=")
 
     def colour(primary, secondary):
         # The colour sum (GL 2.1 §3.9), clamped below with the fragment. Interpolation is
@@ -137,31 +137,32 @@ def shade_fragments(shaded: Shaded, fragments, state: LightingState, settings: R
 SHADINGS = ("PER_VERTEX", "PER_FRAGMENT")
 
 
-@top_level_jit(static_argnames=("features", "mode", "soft", "shading", "renormalize", "spot_antialias"))
-def _render(features: Features, scene: Scene, fragments, mode: str, soft: SoftSettings,
-            shading: str = "PER_VERTEX", renormalize: bool = True, spot_antialias: bool = False):
-    cam, settings, m = scene.camera, scene.settings, scene.mesh
-    dtype = cam.modelview.dtype
-    P = jnp.asarray(m.positions, dtype)
-    N = jnp.asarray(m.normals, dtype)
-    C = None if m.colors is None else jnp.asarray(m.colors, dtype)
+@top_level_jit(static_argnames=("features", "settings", "mode", "soft", "shading", "renormalize", "spot_antialias",
+                                "evaluation"))
+def _render(features: Features, state: LightingState, mesh, camera: Camera, settings: RenderSettings, fragments,
+            mode: str, soft: SoftSettings, shading: str = "PER_VERTEX", renormalize: bool = True,
+            spot_antialias: bool = False, evaluation: str = "auto"):
+    # The scene's parts, not the Scene: its name and description are not inputs of the program.
+    dtype = camera.modelview.dtype
+    P = jnp.asarray(mesh.positions, dtype)
+    N = jnp.asarray(mesh.normals, dtype)
+    C = None if mesh.colors is None else jnp.asarray(mesh.colors, dtype)
     background = jnp.asarray(settings.clear_color, dtype)
+    clip = transform.clip_positions(camera.projection, camera.modelview, P)
     if mode == "hard":
         ff = fragments.front_facing
-        clip = transform.clip_positions(cam.projection, cam.modelview, P)
     else:
-        clip = transform.clip_positions(cam.projection, cam.modelview, P)
-        triangles = jnp.asarray(m.triangles, jnp.int32)
+        triangles = jnp.asarray(mesh.triangles, jnp.int32)
         ff = facing(clip, triangles, settings.front_face)[jnp.maximum(fragments.face_id, 0)]
     if shading == "PER_FRAGMENT":
-        c = shade_per_fragment(features, scene.state, cam.modelview, P, N, C, fragments, front_facing=ff,
-                               flat=scene.state.shade_model == "FLAT", provoking=settings.provoking_vertex,
-                               clamp_fragment_color=settings.clamp_fragment_color, renormalize=renormalize,
-                               spot_antialias=spot_antialias)
+        c = light_fragments(features, state, camera.modelview, P, N, C, fragments, front_facing=ff,
+                            flat=state.shade_model == "FLAT", provoking=settings.provoking_vertex,
+                            clamp_fragment_color=settings.clamp_fragment_color, renormalize=renormalize,
+                            spot_antialias=spot_antialias, evaluation=evaluation)
     else:
-        shaded = _shade_vertices(features, scene.state, cam.modelview, P, N, C)
+        shaded = _shade_vertices(features, state, camera.modelview, P, N, C, evaluation=evaluation)
         # soft: channel by channel into the blend (no (H, W, K, 4) array)
-        c = shade_fragments(shaded, fragments, scene.state, settings, front_facing=ff,
+        c = fragment_colors(shaded, fragments, state, settings, front_facing=ff,
                             clip=clip if mode == "hard" else None, channels=mode == "soft")
     if mode == "hard":
         return raster.blend(c, fragments, background=background)
@@ -173,19 +174,25 @@ def _render(features: Features, scene: Scene, fragments, mode: str, soft: SoftSe
 
 def render(scene: Scene, mode: Literal["hard", "soft"] = "hard", soft: SoftSettings = SoftSettings(), *,
            keep: Iterable[str] = (), features: Features | None = None, fragments=None, plan=None,
-           shading: str | None = None, renormalize: bool = True, spot_antialias: bool = False):
+           shading: str | None = None, renormalize: bool = True, spot_antialias: bool = False,
+           evaluation: str = "auto"):
     """The framebuffer (H, W, 4), float32 (float64 under x64), linear, row 0 at the top.
 
     ``mode="hard"`` is OpenGL's rasterization; ``"soft"`` the differentiable SoftRas blend
     (``soft`` settings). Pass ``fragments`` (from :func:`rasterize_scene`) to reuse
-    visibility, ``features``/``keep`` as for :func:`jaxlight.shade_vertices`, and a ``plan``
-    (:func:`plan_scene`) when the geometry is traced. Differentiable with respect to every
-    array in ``scene`` (through the fragments' barycentrics and, in soft mode, the
-    silhouettes).
+    visibility, and ``features``/``keep``/``evaluation`` as for :func:`jaxlight.shade_vertices`.
+
+    ``jax.grad``, ``jax.jit`` and ``jax.vmap`` of a function that builds the scene from its
+    arguments work with the defaults, for every array of the state, the mesh and the camera
+    (through the fragments' barycentrics and, in soft mode, the silhouettes): traced state
+    values keep their terms live (:func:`jaxlight.features_of`), and traced geometry is
+    rasterized with a plan sized from the shapes alone (every face in every screen tile),
+    which suits small scenes; for large ones pass a ``plan`` measured outside the
+    transformation (:func:`plan_scene`, with ``margin > 1`` when the geometry moves).
 
     ``shading``: "PER_VERTEX" (OpenGL's Gouraud shading) or "PER_FRAGMENT" (the same
     equation evaluated per pixel on interpolated positions, normals and colours,
-    :mod:`jaxlight.fragment`); None takes the scene's ``settings.shading``. Per fragment,
+    :mod:`jaxlight.per_fragment`); None takes the scene's ``settings.shading``. Per fragment,
     ``renormalize=False`` uses the interpolated normal as it is, and ``spot_antialias=True``
     (hard mode) box-filters the spot cone's edge at the pixel scale so that the image is
     differentiable with respect to ``spot_cutoff``.
@@ -200,4 +207,5 @@ def render(scene: Scene, mode: Literal["hard", "soft"] = "hard", soft: SoftSetti
         features = features_of(scene.state, keep)
     if fragments is None:
         fragments = rasterize_scene(scene, mode, soft, plan=plan, compact=True)
-    return _render(features, scene, fragments, mode, soft, shading, renormalize, spot_antialias)
+    return _render(features, scene.state, scene.mesh, scene.camera, scene.settings, fragments, mode, soft, shading,
+                   renormalize, spot_antialias, lighting_cpu.resolve(evaluation))

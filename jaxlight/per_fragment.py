@@ -88,7 +88,7 @@ def fragment_inputs(
 
 def colour_sum(shaded: Shaded, front_facing: Bool[Array, "F"] | None, clamp_fragment_color: bool):
     """Primary + secondary (separate specular), front or back by facing, then the fragment
-    clamp: the per-fragment counterpart of :func:`jaxlight.render.shade_fragments`."""
+    clamp: the per-fragment counterpart of :func:`jaxlight.pipeline.fragment_colors`."""
 
     def total(primary, secondary):
         return primary if secondary is None else primary + secondary
@@ -105,7 +105,7 @@ def _flat(x, channels):
     return None if x is None else x.reshape(-1, channels)
 
 
-def shade_per_fragment(
+def light_fragments(
     features: Features,
     state: LightingState,
     modelview: Float[Array, "4 4"],
@@ -120,6 +120,7 @@ def shade_per_fragment(
     clamp_fragment_color: bool = True,
     renormalize: bool = True,
     spot_antialias: bool = False,
+    evaluation: str = "auto",
 ):
     """The fragment colours (..., 4) (before blending) of SPEC.md's equation evaluated per
     fragment; see the module docstring. ``front_facing`` is per fragment, like
@@ -133,7 +134,7 @@ def shade_per_fragment(
     ff = front_facing.reshape(-1)
 
     def evaluate(s: LightingState):
-        return colour_sum(shade_with("auto", features, s, V, n, c), ff, clamp_fragment_color).reshape(lead + (4,))
+        return colour_sum(shade_with(evaluation, features, s, V, n, c), ff, clamp_fragment_color).reshape(lead + (4,))
 
     out = evaluate(state)
     if not spot_antialias:
