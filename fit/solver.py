@@ -266,7 +266,7 @@ docstring for when it stops.
     import tqdm
 
     bar = tqdm.tqdm(total=max_steps, desc=f"fit [{solver}]", disable=not progress, leave=False)
-    code, steps, best = None, 0, np.inf
+    code, steps = None, 0
     losses: list[float] = []
     us: list[np.ndarray] = [np.asarray(u, np.float64)]
     t_start = time.perf_counter()

@@ -44,7 +44,7 @@ def blocked(fn, n: int, arrays: tuple, block_size: int | None, params=None,
             return whole(params, arrays)
         return _value_and_derivative(whole, lambda p, a: _scan_blocks(fn, n, a, tangent_block_size, p), params, arrays)
     # The value without padding, in place (_loop_blocks); the derivative by the padded scan,
-    # whose transpose JAX forms well (differentiated, the overlapping loop ran slower).
+    # whose transpose JAX forms well (the overlapping loop's own transpose does not).
     return _value_and_derivative(lambda p, a: _loop_blocks(fn, n, a, block_size, p),
                                  lambda p, a: _scan_blocks(fn, n, a, block_size, p), params, arrays)
 

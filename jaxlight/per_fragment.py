@@ -2,8 +2,8 @@
 
 OpenGL 1.x lights the vertices and interpolates the colours (Gouraud, ``PER_VERTEX``). Per
 fragment, the inputs of the equation are interpolated instead and
-:func:`jaxlight.lighting.shade` — the one implementation of SPEC.md's equation — runs on
-the flattened fragment arrays:
+the per-vertex equation (:func:`jaxlight.lighting.shade`, or its CPU evaluation, chosen by
+``evaluation`` as for :func:`jaxlight.shade_vertices`) runs on the flattened fragment arrays:
 
     V_f = Σ_k b_k V_k            eye-space position (perspective-correct barycentrics b)
     n_f = Σ_k b_k n_k / |Σ_k b_k n_k|   eye-space normal, renormalised (``renormalize``)

@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 from typing import Iterable, Literal
 
-import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 

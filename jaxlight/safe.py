@@ -62,7 +62,7 @@ def normalize_with_length(v: Vec3) -> tuple[Vec3, object]:
     n2 = dot(v, v)
     ok = n2 > 0
     d = jnp.where(ok, jnp.sqrt(jnp.where(ok, n2, 1)), 0)
-    inv = jnp.where(ok, 1 / jnp.where(ok, d, 1), 0)  # 1/sqrt: XLA:CPU's rsqrt is 5x slower
+    inv = jnp.where(ok, 1 / jnp.where(ok, d, 1), 0)  # 1/sqrt: XLA:CPU's rsqrt is slower
     return scale(v, inv), d
 
 
@@ -115,7 +115,7 @@ def pow0(x, s):
     Elsewhere they are the exact s x^(s-1) and x^s log x, kept finite for denormal x; value
     and derivatives are capped at the float maximum where x > 1 would overflow.
     """
-    # exp(s log x) rather than jnp.power: XLA:CPU vectorises exp and log, not pow (4x faster).
+    # exp(s log x) rather than jnp.power: XLA:CPU vectorises exp and log, not pow.
     # Capped at the float maximum: x > 1 (a non-unit normal without NORMALIZE, legal GL) can
     # overflow, and an inf would make the derivatives NaN downstream of the colour clamp.
     pos = x > 0

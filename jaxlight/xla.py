@@ -1,10 +1,9 @@
 """The XLA compile options jaxlight's own jitted kernels use.
 
 XLA:CPU vectorises with 256-bit registers by default, also on CPUs with AVX-512 (wide
-vectors lower the clock on some older Intel parts). On this project's machines (AVX-512,
-AVX512-FP16) the lighting kernel's loops run about 2x faster with 512-bit vectors: one
-directional light at 10^6 vertices 4.0 -> 2.1 ms, eight spot lights 66 -> 62 ms (the
-rasterizer, which sorts and gathers, does not change). So where the CPU has AVX-512F,
+vectors lower the clock on some older Intel parts). The lighting kernel's elementwise loops
+run faster with 512-bit vectors where the CPU has them (``jaxlight bench`` measures both;
+the rasterizer, which sorts and gathers, does not change). So where the CPU has AVX-512F,
 ``compiler_options()`` asks for 512-bit vectors; ``JAXLIGHT_VECTOR_WIDTH=256`` (or any
 width LLVM accepts) overrides it, ``0`` asks for XLA's default.
 

@@ -177,7 +177,7 @@ def plot_accuracy_kernel(res: dict, path: Path) -> bool:
     groups = [p["dtype"] for p in pts]
     for ax, key in zip(axes, ("max_abs", "mean_abs")):
         _pareto_axes(ax, list(zip(t, [p[key] for p in pts])), labels, groups, "ms per call (median)",
-                     key.replace("_", " ") + " error", f"lighting kernel vs the float64 NumPy reference")
+                     key.replace("_", " ") + " error", "lighting kernel vs the float64 NumPy reference")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

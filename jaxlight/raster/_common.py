@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import os
 from typing import NamedTuple
 
 import equinox as eqx
@@ -24,6 +26,23 @@ def norm_enum(value, allowed, name, allow_none=False):
     if v not in allowed:
         raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
     return v
+
+
+@functools.cache
+def parallel_parts() -> int:
+    """How many independent parts a per-tile or per-pixel pass is cut into: one per CPU core
+    this process may use (at most 8), since XLA:CPU runs one fusion on one thread."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, 8))
+
+
+def split_points(n: int) -> list[int]:
+    """Cut points of ``n`` rows into :func:`parallel_parts` parts (one part when n is small)."""
+    parts = parallel_parts() if n >= 2 * parallel_parts() else 1
+    return [n * i // parts for i in range(parts + 1)]
 
 
 def is_traced(*xs) -> bool:
@@ -76,9 +95,9 @@ def materialize(tree):
 
     XLA:CPU fuses cheap elementwise producers into every gather that reads them, so a
     per-primitive table that a gather reads per pixel or per tile candidate is recomputed
-    for each read (the face orientation from the snapped corners, once per pixel: 5.8 of
-    50 profile-ms of a 20k-face 512² frame). A scatter is a fusion boundary XLA:CPU does
-    not see through; this one writes each leaf's rows in order (indices sorted and unique).
+    for each read (the face orientation from the snapped corners, once per pixel). A
+    scatter is a fusion boundary XLA:CPU does not see through; this one writes each leaf's
+    rows in order (indices sorted and unique).
     """
     def write(x):
         x = jnp.asarray(x)
@@ -167,15 +186,6 @@ def homogeneous_bary(corners, px, py, width, height):
     s_safe = jnp.where(ok, s, 1.0)
     b = jnp.where(ok[..., None], a / s_safe[..., None], 0.0)
     return b, ok
-
-
-def depth_from_bary(corners, b):
-    """Window depth and clip w of the point ``sum_k b_k V_k``: ``z_w = (z/w + 1) / 2``."""
-    zc = jnp.sum(b * corners[..., 2], axis=-1)
-    wc = jnp.sum(b * corners[..., 3], axis=-1)
-    ok = wc != 0
-    zndc = zc / jnp.where(ok, wc, 1.0)
-    return jnp.where(ok, (zndc + 1.0) * 0.5, 1.0), wc
 
 
 # --------------------------------------------------------------- structure-of-arrays forms

@@ -53,8 +53,8 @@ def stable_argsort(keys, key_bound: int):
 
     Where a key and an index fit in 31 bits together, this sorts the one int32 array
     ``key << b | index`` (unique values, so the order is stable by construction) and keeps
-    the low bits: XLA:CPU sorts a single int32 array about 4x faster than a key and a
-    payload (32768 pairs: 2.0 against 9.1 ms). Otherwise it is jnp.argsort.
+    the low bits: XLA:CPU sorts a single int32 array much faster than a key and a payload.
+    Otherwise it is jnp.argsort.
     """
     n = keys.shape[0]
     b = max(1, (n - 1).bit_length())
@@ -74,8 +74,8 @@ def make_pairs(tx0, ty0, nx, cnt, ntx, ntiles, pair_capacity):
     starts = ends - cnt
     q = jnp.arange(pair_capacity, dtype=jnp.int32)
     # the primitive of pair q: the last one that starts at or before q (each primitive with
-    # pairs marks its first slot; a running max fills the rest; a binary search, XLA:CPU
-    # loops once per step over all pairs, ran 4x slower)
+    # pairs marks its first slot; a running max fills the rest: a binary search would loop
+    # over all pairs once per step on XLA:CPU)
     first = jnp.where(cnt > 0, starts, pair_capacity)
     marks = jnp.zeros((pair_capacity,), jnp.int32).at[first].max(
         jnp.arange(cnt.shape[0], dtype=jnp.int32), mode="drop")

@@ -15,11 +15,10 @@ from ._common import (
     materialize,
     check_capacities,
     raise_on_overflow,
+    split_points,
     face_flags,
     gather_corners,
     zw_soa,
-    depth_from_bary,
-    homogeneous_bary,
     is_traced,
     norm_enum,
     pixel_centres,
@@ -33,7 +32,6 @@ from .setup import N_SUB, clip_masks, depth_plane, edge_setup, edge_thresholds, 
 CULL_MODES = ("FRONT", "BACK", "FRONT_AND_BACK")
 FRONT_FACES = ("CCW", "CW")
 _BIG = np.int32(2**31 - 1)
-TILE_SPLIT = 2
 
 
 def _norm_args(cull, front_face):
@@ -123,8 +121,8 @@ def _hard_tiles(prims, edges, plane, tiles, cand, ntx, ts, depth_test):
 
     Depth test LESS keeps the nearest fragment and, among equally near ones, the first
     submitted face; without it the last submitted covering face wins. The face and its
-    facing come out of one integer min (or max) over the candidates: an argmin and a
-    gather of the winner ran 2x slower on XLA:CPU. (The sub-triangles of one clipped face
+    facing come out of one integer min (or max) over the candidates, which XLA:CPU runs
+    faster than an argmin and a gather of the winner. (The sub-triangles of one clipped face
     share its winding, so the facing bit never decides between them.)
     """
     valid = cand >= 0
@@ -190,10 +188,8 @@ def _rasterize_kernel(clip, triangles, width, height, flags, depth_test, plan: R
 
     winner = jnp.full((ntiles, ts * ts), -1, jnp.int32)
     for tiles, cand in classes:
-        # in halves: independent, so the two cores take one each (XLA:CPU runs one fusion
-        # on one thread)
-        parts = TILE_SPLIT if tiles.shape[0] >= 2 * TILE_SPLIT else 1
-        cuts = [tiles.shape[0] * i // parts for i in range(parts + 1)]
+        # in independent parts, one per core (XLA:CPU runs one fusion on one thread)
+        cuts = split_points(tiles.shape[0])
         for a, b in zip(cuts, cuts[1:]):
             w = _hard_tiles(prims, edges, plane, tiles[a:b], cand[a:b], ntx, ts, depth_test)
             winner = winner.at[tiles[a:b]].set(w)

@@ -5,9 +5,9 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, Float
 
-from ._common import materialize, norm_enum, pixel_centres
+from ._common import materialize, norm_enum, pixel_centres, split_points
 from .fragments import Fragments, SoftFragments
 
 PROVOKING = ("FIRST", "LAST")
@@ -213,13 +213,11 @@ def _interpolate_planes(attr, clip, fragments):
         return jnp.stack([(planes[:, 3 * c][f] + planes[:, 3 * c + 1][f] * dx + planes[:, 3 * c + 2][f] * dy) * inv
                           for c in range(C)], axis=-1)
 
-    if PIXEL_SPLIT == 1 or H < 2:
+    cuts = split_points(H)  # independent parts, one per core
+    if len(cuts) == 2:
         return rows(fragments.face_id, px, py)
-    cuts = [H * i // PIXEL_SPLIT for i in range(PIXEL_SPLIT + 1)]
     return jnp.concatenate([rows(fragments.face_id[a:b], px[a:b], py[a:b]) for a, b in zip(cuts, cuts[1:])], axis=0)
 
-
-PIXEL_SPLIT = 2
 
 
 def _interpolate_rows(attr, fragments, flat, provoking):
@@ -242,5 +240,3 @@ def select_facing(
     return jnp.where(fragments.front_facing[..., None], front, back)
 
 
-def front_facing_of(fragments: Fragments) -> Bool[Array, "H W"]:
-    return fragments.front_facing

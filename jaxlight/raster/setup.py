@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, Float, Int
 
 from ._common import materialize
 from .rounding import fma_rn, mul_rn

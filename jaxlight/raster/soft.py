@@ -29,7 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from ._common import Capacity, check_capacities, chunked_rows, face_flags, is_traced, materialize, norm_enum, raise_on_overflow
+from ._common import (Capacity, check_capacities, chunked_rows, face_flags, is_traced, materialize, norm_enum,
+                      raise_on_overflow, split_points)
 from .binning import (gather_classes, make_pairs, plan_from_counts, tile_counts, tile_grid, tile_ranges,
                       worst_case_plan)
 from .fragments import RasterPlan, SoftFragments
@@ -45,7 +46,6 @@ from .soft_geometry import (
 
 CULL_MODES = ("FRONT", "BACK", "FRONT_AND_BACK")
 FRONT_FACES = ("CCW", "CW")
-TILE_SPLIT = 2
 SORT_NETWORK_MAX = 16  # candidates per tile sorted by a network of selects (16: 63 pairs)
 CHUNK_ROWS = 4096  # pixels (rows of K entries) per chunk of the per-entry work (chunked_rows)
 
@@ -212,10 +212,9 @@ def _soft_kernel(clip, triangles, width, height, K, blur_radius, flags, plan: Ra
     tables, plane = materialize(({k: prims[k] for k in ("win", "orient", "valid")}, plane))
     tile_parts, id_parts = [jnp.zeros((0,), jnp.int32)], [jnp.zeros((0, ts * ts, K), jnp.int32)]
     for tiles, cand in classes:
-        # in halves, as in hard mode: independent, so each core takes one (XLA:CPU runs a
-        # fusion, and the top-k custom call, on one thread)
-        parts = TILE_SPLIT if tiles.shape[0] >= 2 * TILE_SPLIT else 1
-        cuts = [tiles.shape[0] * i // parts for i in range(parts + 1)]
+        # in independent parts, one per core, as in hard mode (XLA:CPU runs a fusion, and
+        # the top-k custom call, on one thread)
+        cuts = split_points(tiles.shape[0])
         for a, b in zip(cuts, cuts[1:]):
             tile_parts.append(tiles[a:b])
             id_parts.append(_soft_tiles(tables, plane, tiles[a:b], cand[a:b], ntx, ts, K, r2_px))

@@ -96,33 +96,6 @@ def soft_primitives(clip, triangles, width, height, *, blur_radius, face_flags):
     return dict(win=win, orient=orient, valid=valid, imin=imin, imax=imax, jmin=jmin, jmax=jmax)
 
 
-def _seg_dist2_inside(px, py, ax, ay, bx, by, orient):
-    """Squared distance from p to segment a-b and the signed side ``orient * cross(b-a, p-a)``."""
-    ex, ey = bx - ax, by - ay
-    dx, dy = px - ax, py - ay
-    ee = ex * ex + ey * ey
-    pos = ee > 0
-    t = jnp.where(pos, (dx * ex + dy * ey) / jnp.where(pos, ee, 1.0), 0.0)
-    t = jnp.clip(t, 0.0, 1.0)
-    qx, qy = dx - t * ex, dy - t * ey
-    side = orient * (ex * dy - ey * dx)
-    return qx * qx + qy * qy, side
-
-
-def polygon_signed_dist2(px, py, win, orient):
-    """Signed squared distance (pixels) from (px, py) to a 4-corner polygon outline.
-
-    Negative inside (all edges see the point on the interior side), positive outside.
-    Broadcasts: ``win`` (..., 4, >=2), ``px, py`` and ``orient`` (...).
-    """
-    x, y = win[..., 0], win[..., 1]
-    xn, yn = jnp.roll(x, -1, axis=-1), jnp.roll(y, -1, axis=-1)
-    d2, side = _seg_dist2_inside(px[..., None], py[..., None], x, y, xn, yn, orient[..., None])
-    dmin = jnp.min(d2, axis=-1)
-    inside = jnp.all(side >= 0, axis=-1) & (orient != 0)
-    return jnp.where(inside, -dmin, dmin), inside
-
-
 def _outline_distance(xs, ys, orient):
     """:func:`outline_distance` and what its derivative needs: the sign (-1 inside), and
     for the nearest edge e (from corner e to corner e + 1) its index, the parameter t of

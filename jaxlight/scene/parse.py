@@ -8,7 +8,7 @@ Choices where ``SCENE_FORMAT.md`` is silent
   white, the rest black, all disabled). More listed lights than ``max_lights`` is an error.
 * ``light_modelview`` applies to every field of a *listed* light, given or defaulted (as if
   each light's POSITION and SPOT_DIRECTION had been set, with their default values where the
-  file gives none, under that matrix; this is what ``tests/reference.py`` does). Unlisted
+  file gives none, under that matrix; this is what :mod:`jaxlight.reference` does). Unlisted
   lights keep OpenGL's initial eye-space values. Any 4x4 is allowed, singular included.
 * ``camera``: every key is optional: ``eye`` (0,0,0), ``center`` (0,0,-1), ``up`` (0,1,0),
   ``fovy`` 60 (in (0, 180)), ``near`` 0.1 (> 0), ``far`` 100 (> near). eye = center and an
