@@ -252,7 +252,8 @@ def _compiled_scopes(scene_dict, plan):
     sc = scene_from_dict(scene_dict)
     frags = rasterize_scene(sc, plan=plan)
     features = jl.features_of(sc.state)
-    text = _render.lower(features, sc, frags, "hard", SoftSettings(), "PER_FRAGMENT").compile().as_text()
+    text = _render.lower(features, sc.state, sc.mesh, sc.camera, sc.settings, frags, "hard", SoftSettings(),
+                         "PER_FRAGMENT").compile().as_text()
     return text, set(re.findall(r'op_name="([^"]*)"', text))
 
 

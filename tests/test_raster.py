@@ -476,8 +476,12 @@ def test_rasterize_inside_jit_and_gradients():
 
     g = jax.grad(loss)(clip)
     assert np.all(np.isfinite(np.asarray(g))) and np.abs(np.asarray(g)).sum() > 0
-    with pytest.raises(TypeError, match="plan"):
-        jax.jit(lambda c: rasterize(c, tris, W, H).face_id)(clip)
+    # without a plan, traced geometry is rasterized with one sized from the shapes: the same fragments
+    no_plan = jax.jit(lambda c: rasterize(c, tris, W, H))(clip)
+    measured = rasterize(clip, tris, W, H)
+    np.testing.assert_array_equal(no_plan.face_id, measured.face_id)
+    np.testing.assert_allclose(no_plan.bary, measured.bary, rtol=1e-6, atol=1e-7)
+    assert int((measured.face_id >= 0).sum()) > 50
 
 
 def test_unfused_and_fused_float_helpers():

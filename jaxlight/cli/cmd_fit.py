@@ -193,7 +193,7 @@ def run(args) -> int:
         writes += [(f"{stem}.view{i}{ext}", s) for i, s in enumerate(fitted_scenes[1:], start=1)]
     composite = None
     if side is not None:
-        from ..render import render
+        from ..pipeline import render
 
         rows, scales = [], []
         for s, t in zip(fitted_scenes, loaded_targets):

@@ -30,7 +30,7 @@ def render_to(scene, output: str, mode: str, soft, srgb: bool, shading: str | No
     import numpy as np
 
     from ..io import WRITE_EXTENSIONS, write_image
-    from ..render import rasterize_scene, render
+    from ..pipeline import rasterize_scene, render
 
     ext = os.path.splitext(output)[1].lower()
     if ext not in WRITE_EXTENSIONS:

@@ -68,7 +68,7 @@ def soft_settings(args):
             raise CommandError(f"--{name} = {v}: allowed: a finite number > 0")
     if args.faces_per_pixel < 1:
         raise CommandError(f"--faces-per-pixel = {args.faces_per_pixel}: allowed: an integer >= 1")
-    from ..render import SoftSettings
+    from ..pipeline import SoftSettings
 
     return SoftSettings(sigma=args.sigma, gamma=args.gamma, faces_per_pixel=args.faces_per_pixel,
                         blur_radius=args.blur_radius)
