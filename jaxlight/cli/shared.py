@@ -61,14 +61,14 @@ def add_soft_options(p) -> None:
 
 
 def soft_settings(args):
-    """The :class:`~jaxlight.render.SoftSettings` of the soft options (CommandError if bad)."""
+    """The :class:`~jaxlight.pipeline.SoftSettings` of the soft options (CommandError if bad)."""
     for name in ("sigma", "gamma"):
         v = getattr(args, name)
         if not (v > 0 and math.isfinite(v)):
             raise CommandError(f"--{name} = {v}: allowed: a finite number > 0")
     if args.faces_per_pixel < 1:
         raise CommandError(f"--faces-per-pixel = {args.faces_per_pixel}: allowed: an integer >= 1")
-    from ..render import SoftSettings
+    from ..pipeline import SoftSettings
 
     return SoftSettings(sigma=args.sigma, gamma=args.gamma, faces_per_pixel=args.faces_per_pixel,
                         blur_radius=args.blur_radius)

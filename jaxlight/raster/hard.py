@@ -15,24 +15,23 @@ from ._common import (
     materialize,
     check_capacities,
     raise_on_overflow,
+    split_points,
     face_flags,
     gather_corners,
     zw_soa,
-    depth_from_bary,
-    homogeneous_bary,
     is_traced,
     norm_enum,
     pixel_centres,
     tiles_to_image,
 )
-from .binning import gather_classes, make_pairs, plan_from_counts, tile_counts, tile_grid, tile_ranges
+from .binning import (gather_classes, make_pairs, plan_from_counts, tile_counts, tile_grid, tile_ranges,
+                      worst_case_plan)
 from .fragments import Fragments, RasterPlan
-from .setup import clip_masks, depth_plane, edge_setup, edge_thresholds, hard_primitives
+from .setup import N_SUB, clip_masks, depth_plane, edge_setup, edge_thresholds, hard_primitives
 
 CULL_MODES = ("FRONT", "BACK", "FRONT_AND_BACK")
 FRONT_FACES = ("CCW", "CW")
 _BIG = np.int32(2**31 - 1)
-TILE_SPLIT = 2
 
 
 def _norm_args(cull, front_face):
@@ -122,8 +121,8 @@ def _hard_tiles(prims, edges, plane, tiles, cand, ntx, ts, depth_test):
 
     Depth test LESS keeps the nearest fragment and, among equally near ones, the first
     submitted face; without it the last submitted covering face wins. The face and its
-    facing come out of one integer min (or max) over the candidates: an argmin and a
-    gather of the winner ran 2x slower on XLA:CPU. (The sub-triangles of one clipped face
+    facing come out of one integer min (or max) over the candidates, which XLA:CPU runs
+    faster than an argmin and a gather of the winner. (The sub-triangles of one clipped face
     share its winding, so the facing bit never decides between them.)
     """
     valid = cand >= 0
@@ -189,10 +188,8 @@ def _rasterize_kernel(clip, triangles, width, height, flags, depth_test, plan: R
 
     winner = jnp.full((ntiles, ts * ts), -1, jnp.int32)
     for tiles, cand in classes:
-        # in halves: independent, so the two cores take one each (XLA:CPU runs one fusion
-        # on one thread)
-        parts = TILE_SPLIT if tiles.shape[0] >= 2 * TILE_SPLIT else 1
-        cuts = [tiles.shape[0] * i // parts for i in range(parts + 1)]
+        # in independent parts, one per core (XLA:CPU runs one fusion on one thread)
+        cuts = split_points(tiles.shape[0])
         for a, b in zip(cuts, cuts[1:]):
             w = _hard_tiles(prims, edges, plane, tiles[a:b], cand[a:b], ntx, ts, depth_test)
             winner = winner.at[tiles[a:b]].set(w)
@@ -237,8 +234,9 @@ def rasterize(
         depth_test: True: LESS against a buffer cleared to 1, ties keep the first submitted
             face; False: the last submitted covering face wins.
         tile_size: binning tile in pixels (ignored when ``plan`` is given).
-        plan: static capacities; measured with :func:`plan_rasterize` when omitted (which
-            needs concrete inputs).  Inside ``jit`` pass one.
+        plan: static capacities; measured with :func:`plan_rasterize` when omitted and the
+            inputs are concrete, sized from the shapes alone when they are traced (every
+            primitive in every tile: fine for small inputs; pass a measured plan for large ones).
 
     Viewport: ``x_w = (x/w + 1) W/2``, ``y_w = (y/w + 1) H/2``, ``z_w = (z/w + 1)/2``; pixel
     centres at half-integers; output row 0 is the top row (window y = H - 1/2).  Coverage,
@@ -251,11 +249,11 @@ def rasterize(
     cull, front_face = _norm_args(cull, front_face)
     if plan is None:
         if is_traced(clip, triangles):
-            raise TypeError(
-                "rasterize under jax.jit needs plan=...: measure one outside jit with "
-                "jaxlight.raster.plan_rasterize(clip, triangles, width, height, ...)"
-            )
-        plan = plan_rasterize(clip, triangles, width, height, cull=cull, front_face=front_face, tile_size=tile_size)
+            m = int(jnp.shape(triangles)[0])  # any face may need clipping: N_SUB fan triangles each
+            plan = worst_case_plan(m * (1 + N_SUB), width, height, tile_size, m, "jaxlight.raster.plan_rasterize")
+        else:
+            plan = plan_rasterize(clip, triangles, width, height, cull=cull, front_face=front_face,
+                                  tile_size=tile_size)
     clip = jnp.asarray(clip)
     triangles = jnp.asarray(triangles, jnp.int32)
     _check_inputs(clip, triangles, width, height)

@@ -2,8 +2,8 @@
 
 OpenGL 1.x lights the vertices and interpolates the colours (Gouraud, ``PER_VERTEX``). Per
 fragment, the inputs of the equation are interpolated instead and
-:func:`jaxlight.lighting.shade` — the one implementation of SPEC.md's equation — runs on
-the flattened fragment arrays:
+the per-vertex equation (:func:`jaxlight.lighting.shade`, or its CPU evaluation, chosen by
+``evaluation`` as for :func:`jaxlight.shade_vertices`) runs on the flattened fragment arrays:
 
     V_f = Σ_k b_k V_k            eye-space position (perspective-correct barycentrics b)
     n_f = Σ_k b_k n_k / |Σ_k b_k n_k|   eye-space normal, renormalised (``renormalize``)
@@ -49,7 +49,8 @@ from jaxtyping import Array, Bool, Float
 
 from . import raster, safe, transform
 from .features import Features
-from .lighting import Shaded, shade
+from .lighting import Shaded
+from .lighting_cpu import shade_with
 from .state import LightingState
 
 
@@ -87,7 +88,7 @@ def fragment_inputs(
 
 def colour_sum(shaded: Shaded, front_facing: Bool[Array, "F"] | None, clamp_fragment_color: bool):
     """Primary + secondary (separate specular), front or back by facing, then the fragment
-    clamp: the per-fragment counterpart of :func:`jaxlight.render.shade_fragments`."""
+    clamp: the per-fragment counterpart of :func:`jaxlight.pipeline.fragment_colors`."""
 
     def total(primary, secondary):
         return primary if secondary is None else primary + secondary
@@ -104,7 +105,7 @@ def _flat(x, channels):
     return None if x is None else x.reshape(-1, channels)
 
 
-def shade_per_fragment(
+def light_fragments(
     features: Features,
     state: LightingState,
     modelview: Float[Array, "4 4"],
@@ -119,6 +120,7 @@ def shade_per_fragment(
     clamp_fragment_color: bool = True,
     renormalize: bool = True,
     spot_antialias: bool = False,
+    evaluation: str = "auto",
 ):
     """The fragment colours (..., 4) (before blending) of SPEC.md's equation evaluated per
     fragment; see the module docstring. ``front_facing`` is per fragment, like
@@ -132,7 +134,7 @@ def shade_per_fragment(
     ff = front_facing.reshape(-1)
 
     def evaluate(s: LightingState):
-        return colour_sum(shade(features, s, V, n, c), ff, clamp_fragment_color).reshape(lead + (4,))
+        return colour_sum(shade_with(evaluation, features, s, V, n, c), ff, clamp_fragment_color).reshape(lead + (4,))
 
     out = evaluate(state)
     if not spot_antialias:
