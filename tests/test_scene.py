@@ -41,10 +41,13 @@ def trees_equal(a, b, close=False) -> bool:
     if jax.tree.structure(a) != jax.tree.structure(b):
         return False
     same = np.allclose if close else np.array_equal
-    return all(
-        (x is None and y is None) or same(np.asarray(x), np.asarray(y))
-        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b))
-    )
+
+    def equal(x, y):
+        if isinstance(x, str) or isinstance(y, str):  # a scene's name and description
+            return x == y
+        return (x is None and y is None) or same(np.asarray(x), np.asarray(y))
+
+    return all(equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
 
 
 # ---------------------------------------------------------------------------------------------
