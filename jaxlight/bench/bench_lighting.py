@@ -8,14 +8,18 @@ specular; eight attenuated spot lights with specular and a local viewer): compil
 apart, forward median, the NumPy median, the backward pass (gradient of the summed colours
 with respect to every state parameter) against the forward, and the memory-streaming floor
 of the bytes the kernel must read and write, from the bandwidth measured in the same run.
-Also the time the specialisation saves (the same scene with every term kept live). Every
-program is compiled with :func:`jaxlight.compiler_options` (512-bit vectors on AVX-512), as
-jaxlight's own jitted kernels are.
+Every evaluation of the equation side by side (:data:`VARIANTS`): the reference
+(:mod:`jaxlight.lighting`) and the CPU evaluation (:mod:`jaxlight.lighting_cpu`), each
+specialised on the scene's static key or with every term kept live, compiled with
+:func:`jaxlight.compiler_options` as jaxlight's own kernels are, and the CPU evaluation with
+XLA's default options: what the specialisation, the CPU layout and the vector-width option
+each buy, in time, compile time and memory.
 """
 
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
 
 import jax
@@ -60,6 +64,47 @@ def numpy_args(state: jl.LightingState, features: jl.Features):
     return lights, material, np.asarray(state.light_model.ambient), features.local_viewer
 
 
+# (evaluation, key, compile options): every way jaxlight can evaluate the equation, side by side
+VARIANTS = (
+    ("cpu", "specialised", "jaxlight"),     # what shade_vertices and render run on the CPU
+    ("cpu", "all live", "jaxlight"),        # the same with every term kept live (keep={"*"})
+    ("reference", "specialised", "jaxlight"),
+    ("reference", "all live", "jaxlight"),
+    ("cpu", "specialised", "xla default"),  # without jaxlight's vector-width option
+)
+
+
+def _evaluate(evaluation):
+    from ..lighting_cpu import shade_with
+
+    return lambda features, s, V, n: shade_with(evaluation, features, s, V, n)
+
+
+def _temp_mib(compiled) -> float | None:
+    try:
+        return compiled.memory_analysis().temp_size_in_bytes / 2**20
+    except Exception:  # noqa: BLE001 -- not every backend reports it
+        return None
+
+
+def bench_variant(state, Vj, Nj, evaluation, key, options, repeats):
+    """Forward and backward (gradient of the summed colours w.r.t. every state parameter) of
+    one evaluation: medians, compile times, temporary memory of the compiled programs."""
+    features = jl.features_of(state, keep={"*"} if key == "all live" else ())
+    opts = jl.compiler_options() if options == "jaxlight" else {}
+    shade = _evaluate(evaluation)
+    forward = jax.jit(lambda s, V, n: shade(features, s, V, n).front, compiler_options=opts)
+    backward = jax.jit(jax.grad(lambda s, V, n: jnp.sum(shade(features, s, V, n).front)), compiler_options=opts)
+    out = {"evaluation": evaluation, "key": key, "options": options}
+    for name, f in (("forward", forward), ("backward", backward)):
+        t0 = time.perf_counter()
+        compiled = f.lower(state, Vj, Nj).compile()
+        out[f"compile_{name}_s"] = time.perf_counter() - t0
+        out[f"temp_{name}_mib"] = _temp_mib(compiled)
+        out[name] = timed(compiled, state, Vj, Nj, repeats=repeats)
+    return out
+
+
 def bench_case(name, state, n, repeats, bandwidth):
     rng = np.random.default_rng(0)
     V = rng.uniform(-1, 1, (n, 3)).astype(np.float32) + np.float32([0, 0, -3])
@@ -67,40 +112,35 @@ def bench_case(name, state, n, repeats, bandwidth):
     N /= np.linalg.norm(N, axis=1, keepdims=True)
     Vj, Nj = jnp.asarray(V), jnp.asarray(N)
     features = jl.features_of(state)
-    opts = jl.compiler_options()  # what jaxlight's own jitted kernels use (jaxlight/xla.py)
-    forward = jax.jit(lambda s, V, n: jl.shade(features, s, V, n).front, compiler_options=opts)
-    compile_s = compile_seconds(forward, state, Vj, Nj)
-    fwd = timed(forward, state, Vj, Nj, repeats=repeats)
-
-    general_f = jl.features_of(state, keep={"*"})
-    general = jax.jit(lambda s, V, n: jl.shade(general_f, s, V, n).front, compiler_options=opts)
-    gen = timed(general, state, Vj, Nj, repeats=repeats)
-
-    backward = jax.jit(jax.grad(lambda s, V, n: jnp.sum(jl.shade(features, s, V, n).front)), compiler_options=opts)
-    compile_b = compile_seconds(backward, state, Vj, Nj)
-    bwd = timed(backward, state, Vj, Nj, repeats=repeats)
+    variants = [bench_variant(state, Vj, Nj, *v, repeats) for v in VARIANTS]
+    main_variant = variants[0]
 
     lights, material, a_cs, local_viewer = numpy_args(state, features)
     Vs, Ns = np.ascontiguousarray(V.T), np.ascontiguousarray(N.T)
     np_t = timed(lambda: numpy_shade(Vs, Ns, lights, material, a_cs, local_viewer), repeats=max(3, repeats // 3),
                  warmup=1, block=lambda x: x)
-    ours = np.asarray(forward(state, Vj, Nj))
+    ours = np.asarray(jl.shade(features, state, Vj, Nj).front)
     ref = numpy_shade(Vs, Ns, lights, material, a_cs, local_viewer).T
     max_diff = float(np.max(np.abs(ours - ref)))
 
     needs_positions = any(k.positional for k in features.lights) or features.local_viewer
     bytes_per_vertex = (12 if needs_positions else 0) + 12 + 16  # V?, n in; RGBA out (float32)
     floor_ms = n * bytes_per_vertex / (bandwidth * 1e9) * 1e3
+    fwd = main_variant["forward"]["median_ms"]
     return {
-        "case": name, "vertices": n, "compile_s": compile_s, "compile_backward_s": compile_b,
-        "forward": fwd, "general_kernel": gen, "backward": bwd, "numpy": np_t,
-        "speedup_vs_numpy": np_t["median_ms"] / fwd["median_ms"],
-        "backward_over_forward": bwd["median_ms"] / fwd["median_ms"],
-        "specialisation_saving": 1 - fwd["median_ms"] / gen["median_ms"],
-        "streaming_floor_ms": floor_ms, "over_streaming_floor": fwd["median_ms"] / floor_ms,
+        "case": name, "vertices": n, "variants": variants,
+        "compile_s": main_variant["compile_forward_s"], "forward": main_variant["forward"],
+        "backward": main_variant["backward"], "numpy": np_t,
+        "speedup_vs_numpy": np_t["median_ms"] / fwd,
+        "backward_over_forward": main_variant["backward"]["median_ms"] / fwd,
+        "streaming_floor_ms": floor_ms, "over_streaming_floor": fwd / floor_ms,
         "bytes_per_vertex": bytes_per_vertex, "max_abs_diff_vs_numpy": max_diff,
-        "vertices_per_second": n / (fwd["median_ms"] / 1e3),
+        "vertices_per_second": n / (fwd / 1e3),
     }
+
+
+def _cell(x, fmt="{:.2f}"):
+    return "–" if x is None else fmt.format(x)
 
 
 def markdown(results) -> str:
@@ -108,14 +148,33 @@ def markdown(results) -> str:
         f"Machine: {results['machine']['cpu']}, {results['machine']['cores']} cores, JAX {results['machine']['jax']} "
         f"({results['machine']['backend']}); copy bandwidth {results['bandwidth_gbps']:.1f} GB/s (read + write).",
         "",
-        "| case | vertices | compile (s) | jaxlight (ms) | NumPy (ms) | speed-up | backward / forward | all terms live (ms) | streaming floor (ms) | / floor |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "jaxlight's CPU evaluation (`evaluation=\"auto\"` on the CPU), specialised on the scene's key:",
+        "",
+        "| case | vertices | compile (s) | jaxlight (ms) | NumPy (ms) | speed-up | backward / forward | streaming floor (ms) | / floor |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in results["cases"]:
         lines.append(
             f"| {r['case']} | {r['vertices']:.0e} | {r['compile_s']:.2f} | {r['forward']['median_ms']:.2f} | "
             f"{r['numpy']['median_ms']:.2f} | {r['speedup_vs_numpy']:.1f}x | {r['backward_over_forward']:.2f} | "
-            f"{r['general_kernel']['median_ms']:.2f} | {r['streaming_floor_ms']:.2f} | {r['over_streaming_floor']:.1f}x |")
+            f"{r['streaming_floor_ms']:.2f} | {r['over_streaming_floor']:.1f}x |")
+    lines += [
+        "",
+        "Every evaluation side by side, same run (medians; compile time and the compiled programs' temporary "
+        "memory, forward / backward): the reference (`jaxlight.lighting`, the equation term by term) and the "
+        "CPU evaluation (`jaxlight.lighting_cpu`), each specialised on the scene's key or with every term live "
+        "(`keep={\"*\"}`), and the CPU evaluation without jaxlight's vector-width compile option:",
+        "",
+        "| case | vertices | evaluation | key | options | forward (ms) | backward (ms) | compile (s) | temp (MiB) |",
+        "|---|---:|---|---|---|---:|---:|---:|---:|",
+    ]
+    for r in results["cases"]:
+        for v in r.get("variants", []):
+            lines.append(
+                f"| {r['case']} | {r['vertices']:.0e} | {v['evaluation']} | {v['key']} | {v['options']} | "
+                f"{v['forward']['median_ms']:.2f} | {v['backward']['median_ms']:.2f} | "
+                f"{v['compile_forward_s']:.2f} / {v['compile_backward_s']:.2f} | "
+                f"{_cell(v['temp_forward_mib'], '{:.1f}')} / {_cell(v['temp_backward_mib'], '{:.1f}')} |")
     return "\n".join(lines) + "\n"
 
 
@@ -134,7 +193,10 @@ def main(argv=None):
             print(f"{name:26s} {n:>8d}: {r['forward']['median_ms']:8.2f} ms  numpy {r['numpy']['median_ms']:8.2f} ms "
                   f"({r['speedup_vs_numpy']:.1f}x)  bwd/fwd {r['backward_over_forward']:.2f}  "
                   f"floor {r['streaming_floor_ms']:.2f} ms ({r['over_streaming_floor']:.1f}x)  "
-                  f"general {r['general_kernel']['median_ms']:.2f} ms  compile {r['compile_s']:.2f} s", flush=True)
+                  f"compile {r['compile_s']:.2f} s", flush=True)
+            for v in r["variants"]:
+                print(f"    {v['evaluation']:9s} {v['key']:11s} {v['options']:11s} forward "
+                      f"{v['forward']['median_ms']:8.2f} ms  backward {v['backward']['median_ms']:8.2f} ms", flush=True)
             cases.append(r)
     results = {"machine": machine(), "bandwidth_gbps": bandwidth, "cases": cases, "peak_rss_mib": peak_rss_mib()}
     md = markdown(results)
