@@ -33,7 +33,15 @@ _EXPORTS = {
 __all__ = ["__version__", *_EXPORTS]
 
 
+# submodules reachable as attributes (``jl.mesh.sphere()``, ``jl.io.write_image``)
+_SUBMODULES = {"bench", "blocks", "cli", "demo", "features", "files", "gl", "io", "lighting", "lighting_cpu", "mesa",
+               "mesh", "per_fragment", "pipeline", "raster", "reference", "safe", "scene", "state", "transform",
+               "vertex", "xla"}
+
+
 def __getattr__(name: str):
+    if name in _SUBMODULES:
+        return importlib.import_module(f".{name}", __name__)
     module = _EXPORTS.get(name)
     if module is None:
         raise AttributeError(f"module 'jaxlight' has no attribute {name!r}")
@@ -43,7 +51,7 @@ def __getattr__(name: str):
 
 
 def __dir__():
-    return sorted(set(globals()) | set(_EXPORTS))
+    return sorted(set(globals()) | set(_EXPORTS) | _SUBMODULES)
 
 
 if TYPE_CHECKING:  # what type checkers and IDEs see
