@@ -202,8 +202,10 @@ def gather_corners(clip, triangles, face):
     return out
 
 
-def bary_soa(corners, px, py, width, height):
-    """:func:`homogeneous_bary` on gathered corners: returns ``([b0, b1, b2], ok)``."""
+def bary_terms(corners, px, py, width, height):
+    """The pieces of :func:`homogeneous_bary` on gathered corners: ``u_k = (x_k + w_k) W/2 -
+    p_x w_k``, ``v_k`` alike in y, the sub-areas ``a_k = u_{k+1} v_{k+2} - u_{k+2} v_{k+1}``,
+    ``1 / Σ a_k`` (0 where the sum is 0 or not finite) and that test; ``b_k = a_k / Σ a_k``."""
     sx, sy = width / 2, height / 2
     u = [(x + w) * sx - px * w for (x, y, z, w) in corners]
     v = [(y + w) * sy - py * w for (x, y, z, w) in corners]
@@ -211,6 +213,12 @@ def bary_soa(corners, px, py, width, height):
     s = a[0] + a[1] + a[2]
     ok = (s != 0) & jnp.isfinite(s)
     inv = jnp.where(ok, 1.0 / jnp.where(ok, s, 1.0), 0.0)
+    return u, v, a, inv, ok
+
+
+def bary_soa(corners, px, py, width, height):
+    """:func:`homogeneous_bary` on gathered corners: returns ``([b0, b1, b2], ok)``."""
+    _, _, a, inv, ok = bary_terms(corners, px, py, width, height)
     return [ak * inv for ak in a], ok
 
 

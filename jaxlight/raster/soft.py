@@ -34,10 +34,10 @@ from ._common import (Capacity, check_capacities, chunked_rows, face_flags, is_t
 from .binning import (gather_classes, make_pairs, plan_from_counts, tile_counts, tile_grid, tile_ranges,
                       worst_case_plan)
 from .fragments import RasterPlan, SoftFragments
+from .setup import depth_plane
 from .soft_geometry import (
     _ndc_per_px,
     _poly_area2,
-    _soft_depth_plane,
     near_polygons,
     outline_distance,
     soft_barycentrics,
@@ -207,7 +207,7 @@ def _soft_kernel(clip, triangles, width, height, K, blur_radius, flags, plan: Ra
     counts = tile_counts(tx0, ty0, nx, ny, ntx, nty)
     sorted_prim, total = make_pairs(tx0, ty0, nx, cnt, ntx, ntiles, plan.pair_capacity)
     classes, excess, unassigned = gather_classes(counts, sorted_prim, plan.classes)
-    plane = _soft_depth_plane(prims["win"])
+    plane = depth_plane(prims["win"])  # the same window-depth plane as hard mode's
     # read per tile candidate by gathers: computed once (see materialize)
     tables, plane = materialize(({k: prims[k] for k in ("win", "orient", "valid")}, plane))
     tile_parts, id_parts = [jnp.zeros((0,), jnp.int32)], [jnp.zeros((0, ts * ts, K), jnp.int32)]

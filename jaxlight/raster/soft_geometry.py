@@ -8,7 +8,6 @@ barycentrics are always with respect to the original corners (2-D homogeneous fo
   window space and its pixel box grown by the blur radius (no gradients needed).
 * :func:`outline_distance`: the signed squared distance from a pixel to an outline.
 * :func:`soft_barycentrics`: the clamped perspective-correct barycentrics, depth and w.
-* :func:`_soft_depth_plane`: every face's window depth as a plane, for the tile kernel.
 
 The two per-entry functions carry custom JVPs whose backward pass forms each shared
 cotangent once (:func:`~jaxlight.raster._common.materialize_cotangent`), where autodiff's
@@ -23,7 +22,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ._common import bary_soa, materialize_cotangent, zw_soa
+from ._common import bary_soa, bary_terms, materialize_cotangent, zw_soa
 
 
 def _ndc_per_px(width, height):
@@ -186,12 +185,7 @@ def _soft_barycentrics_jvp(width, height, primals, tangents):
     corners, px, py = primals
     dcorners = tangents[0]
     sx, sy = width / 2, height / 2
-    u = [(x + w) * sx - px * w for (x, y, z, w) in corners]
-    v = [(y + w) * sy - py * w for (x, y, z, w) in corners]
-    a = [u[(k + 1) % 3] * v[(k + 2) % 3] - u[(k + 2) % 3] * v[(k + 1) % 3] for k in range(3)]
-    s = a[0] + a[1] + a[2]
-    ok = (s != 0) & jnp.isfinite(s)
-    inv = jnp.where(ok, 1.0 / jnp.where(ok, s, 1.0), 0.0)
+    u, v, a, inv, _ = bary_terms(corners, px, py, width, height)
     b = [ak * inv for ak in a]
     bc = [jnp.maximum(bk, 0.0) for bk in b]
     total = bc[0] + bc[1] + bc[2]
@@ -217,13 +211,3 @@ def _soft_barycentrics_jvp(width, height, primals, tangents):
     dwc = sum(dbk * c[3] + bk * dc[3] for dbk, bk, c, dc in zip(dbeta, beta, corners, dcorners))
     dzw = 0.5 * inv_w * (dzc - zc * inv_w * dwc)
     return (beta, zw, wc), (dbeta, dzw, dwc)
-
-
-def _soft_depth_plane(win):
-    x, y, z = win[..., 0], win[..., 1], win[..., 2]
-    x10, x20 = x[:, 1] - x[:, 0], x[:, 2] - x[:, 0]
-    y10, y20 = y[:, 1] - y[:, 0], y[:, 2] - y[:, 0]
-    z10, z20 = z[:, 1] - z[:, 0], z[:, 2] - z[:, 0]
-    d = x10 * y20 - x20 * y10
-    d = jnp.where(d == 0, 1.0, d)
-    return dict(x0=x[:, 0], y0=y[:, 0], z0=z[:, 0], zx=(z10 * y20 - z20 * y10) / d, zy=(x10 * z20 - x20 * z10) / d)
