@@ -2,8 +2,10 @@
 
 The photographs come from a small float64 NumPy supersampling rasterizer written here:
 per pixel ``S x S`` subsamples, a z-buffer per subsample, perspective-correct barycentric
-interpolation of per-vertex colours lit by the float64 NumPy reference of the lighting
-equation (:mod:`tests.reference`, independent of jaxlight), back faces culled. A pixel's
+interpolation, back faces culled, and the float64 NumPy reference of the lighting equation
+(:mod:`tests.reference`, independent of jaxlight) evaluated per subsample on the
+interpolated position, normal and albedo (as a ray tracer shades a smooth mesh; or, with
+``per_pixel=False``, at the vertices and interpolated, Gouraud's way). A pixel's
 colour is the mean over its covered subsamples (straight alpha) and its alpha the covered
 fraction, so edges are antialiased as a camera's are. Then Gaussian noise on the
 sRGB-encoded values and 8-bit quantisation, written as RGBA PNG files. Cameras are written
@@ -101,26 +103,13 @@ def orbit_views(n: int, width: int, height: int, distance: float = 3.6, fovy: fl
     return out
 
 
-def supersample(scene: dict, positions, normals, triangles, colours, view, fx, fy, cx, cy, width: int,
-                height: int, samples: int = 4) -> np.ndarray:
-    """The (H, W, 4) float64 straight-alpha image of the module docstring. ``scene``: the
-    lighting dict (:func:`lit_scene`, lights in world coordinates); ``colours`` (N, 3)."""
-    p = np.asarray(positions, np.float64)
-    d = dict(scene)
-    d["mesh"] = {"positions": p, "normals": np.asarray(normals, np.float64),
-                 "colors": np.c_[colours, np.ones(len(p))]}
-    d["modelview"], d["light_modelview"] = view, view
-    d = {k: v for k, v in d.items() if k not in ("cull_face",)}
-    lit = reference_shade(d)["front"][:, :3]
-    eye = p @ view[:3, :3].T + view[:3, 3]
-    z = -eye[:, 2]
-    assert np.all(z > 0), "the test renderer does not clip: keep the mesh in front of every camera"
-    u = fx * eye[:, 0] / z + cx
-    v = fy * (-eye[:, 1]) / z + cy
-    S = samples
+def _rasterize(u, v, z, triangles, width: int, height: int, S: int):
+    """Per subsample: the nearest front-facing triangle (-1: none) and its perspective-correct
+    barycentrics, by a z-buffer over the triangles' bounding boxes."""
     zbuf = np.full((height * S, width * S), np.inf)
-    cbuf = np.zeros((height * S, width * S, 3))
-    for t in np.asarray(triangles):
+    face = np.full((height * S, width * S), -1, np.int64)
+    bary = np.zeros((height * S, width * S, 3))
+    for f, t in enumerate(np.asarray(triangles)):
         x, y, zz = u[t], v[t], z[t]
         area = (x[1] - x[0]) * (y[2] - y[0]) - (x[2] - x[0]) * (y[1] - y[0])
         if not area < 0:  # image y points down: counter-clockwise seen from outside is negative
@@ -136,15 +125,51 @@ def supersample(scene: dict, positions, normals, triangles, colours, view, fx, f
         inside = (w0 <= 0) & (w1 <= 0) & (w2 <= 0)
         if not inside.any():
             continue
-        b = np.stack([w0, w1, w2], -1) / area  # screen-space barycentrics
-        q = b / zz
-        depth = 1.0 / q.sum(-1)  # perspective-correct view depth
-        bp = q * depth[..., None]
+        q = np.stack([w0, w1, w2], -1) / area / zz  # screen barycentrics over view depth
+        depth = 1.0 / q.sum(-1)
         zb = zbuf[i0:i1, j0:j1]
         win = inside & (depth < zb)
         zb[win] = depth[win]
-        cbuf[i0:i1, j0:j1][win] = (bp[win] @ lit[t])
-    covered = np.isfinite(zbuf).reshape(height, S, width, S)
+        face[i0:i1, j0:j1][win] = f
+        bary[i0:i1, j0:j1][win] = q[win] * depth[win][:, None]
+    return face, bary
+
+
+def supersample(scene: dict, positions, normals, triangles, colours, view, fx, fy, cx, cy, width: int,
+                height: int, samples: int = 4, per_pixel: bool = True) -> np.ndarray:
+    """The (H, W, 4) float64 straight-alpha image of the module docstring. ``scene``: the
+    lighting dict (:func:`lit_scene`, lights in world coordinates); ``colours`` (N, 3).
+    ``per_pixel``: the lighting equation evaluated at every subsample on the interpolated
+    position, normal (renormalised) and colour, as a ray tracer shades a smooth mesh;
+    False: at the vertices, the lit colours interpolated (Gouraud)."""
+    p = np.asarray(positions, np.float64)
+    nrm = np.asarray(normals, np.float64)
+    tri = np.asarray(triangles)
+    eye = p @ view[:3, :3].T + view[:3, 3]
+    z = -eye[:, 2]
+    assert np.all(z > 0), "the test renderer does not clip: keep the mesh in front of every camera"
+    u = fx * eye[:, 0] / z + cx
+    v = fy * (-eye[:, 1]) / z + cy
+    S = samples
+    face, bary = _rasterize(u, v, z, tri, width, height, S)
+    hit = face >= 0
+    corners = tri[face[hit]]  # (Q, 3)
+    b = bary[hit][..., None]  # (Q, 3, 1)
+
+    def shade(pos, nor, col):
+        d = {k: val for k, val in scene.items() if k != "cull_face"}
+        d["mesh"] = {"positions": pos, "normals": nor, "colors": np.c_[col, np.ones(len(pos))]}
+        d["modelview"], d["light_modelview"] = view, view
+        d["normalize"] = True
+        return reference_shade(d)["front"][:, :3]
+
+    if per_pixel:
+        lit = shade((b * p[corners]).sum(1), (b * nrm[corners]).sum(1), (b * np.asarray(colours)[corners]).sum(1))
+    else:
+        lit = (b * shade(p, nrm, colours)[corners]).sum(1)
+    cbuf = np.zeros(face.shape + (3,))
+    cbuf[hit] = lit
+    covered = hit.reshape(height, S, width, S)
     col = cbuf.reshape(height, S, width, S, 3)
     n = covered.sum(axis=(1, 3))
     rgb = col.sum(axis=(1, 3)) / np.maximum(n, 1)[..., None]
@@ -152,8 +177,8 @@ def supersample(scene: dict, positions, normals, triangles, colours, view, fx, f
 
 
 def write_capture(folder: str, scene: dict, positions, normals, triangles, albedo, views, width: int, height: int,
-                  *, noise: float = 0.01, seed: int = 0, samples: int = 4, start_colour: float = 0.5,
-                  colmap: bool = True) -> dict:
+                  *, noise: float = 0.006, seed: int = 0, samples: int = 4, start_colour: float = 0.5,
+                  colmap: bool = True, per_pixel: bool = True) -> dict:
     """Write a capture folder: ``images/view_K.png`` (RGBA, 8-bit sRGB, noise ``noise`` on the
     encoded values), ``transforms.json``, ``sparse/0`` (COLMAP binary, when ``colmap``) and
     ``scene.json`` (the mesh with every colour ``start_colour``, the scene's lights). Returns
@@ -162,7 +187,8 @@ def write_capture(folder: str, scene: dict, positions, normals, triangles, albed
     os.makedirs(os.path.join(folder, "images"), exist_ok=True)
     frames, clean = [], []
     for k, (view, fx, fy, cx, cy) in enumerate(views):
-        img = supersample(scene, positions, normals, triangles, albedo, view, fx, fy, cx, cy, width, height, samples)
+        img = supersample(scene, positions, normals, triangles, albedo, view, fx, fy, cx, cy, width, height, samples,
+                          per_pixel)
         clean.append(img)
         enc = jio.srgb_encode(np.clip(img[..., :3], 0, 1))
         enc = np.where(img[..., 3:] > 0, enc + noise * rng.standard_normal(enc.shape), 0.0)

@@ -26,34 +26,41 @@ import numpy as np
 
 import jaxlight
 
-from .linear import LOSSES, SparseJacobian, normal_solve, robust_weights
+from .colouring import neighbour_table, pair_slots
+from .linear import LOSSES, SparseJacobian, assemble, normal_solve, robust_weights
 from .problem import CaptureProblem
 
-__all__ = ["Engine", "Linearization", "CG_RTOL", "CG_MAX_STEPS"]
+__all__ = ["Engine", "Linearization", "CG_RTOL", "CG_MAX_STEPS", "OPERATORS"]
 
 CG_RTOL = 1e-6  # lineax CG: |r_i| <= atol + rtol |b_i| elementwise, the same for the step
 CG_MAX_STEPS = 2000
+OPERATORS = ("normal", "jacobian")  # J^T H J assembled once per linearisation, or applied as J^T (h J x)
 
 
 @dataclasses.dataclass
 class Linearization:
     """The problem linearised at ``(colours, u)``: rows r (R, 3), the colour Jacobian J
-    (:class:`SparseJacobian`) and the global Jacobian ``ju`` (R, 3, p)."""
+    (:class:`SparseJacobian`), the global Jacobian ``ju`` (R, 3, p) and the rows' corner
+    pair slots in the normal matrix (R, 3, 3)."""
 
     colours: jax.Array
     u: jax.Array
     r: jax.Array
     J: SparseJacobian
     ju: jax.Array
+    slots: jax.Array
 
 
 class Engine:
     """Compiled programs of ``problem`` and the operations the solvers need."""
 
     def __init__(self, problem: CaptureProblem, loss: str = "l2", loss_scale: float = 0.05,
-                 rtol: float = CG_RTOL, max_steps: int = CG_MAX_STEPS):
+                 rtol: float = CG_RTOL, max_steps: int = CG_MAX_STEPS, operator: str = "normal"):
         if loss not in LOSSES:
             raise ValueError(f"loss = {loss!r}; allowed: {', '.join(map(repr, LOSSES))}")
+        if operator not in OPERATORS:
+            raise ValueError(f"operator = {operator!r}; allowed: {', '.join(map(repr, OPERATORS))}")
+        self.operator = operator
         if not loss_scale > 0:
             raise ValueError(f"loss_scale = {loss_scale!r}; allowed: > 0")
         self.problem, self.loss, self.delta = problem, loss, float(loss_scale)
@@ -62,8 +69,11 @@ class Engine:
         self.compile_time = 0.0
         self._programs: dict = {}
         self._classes = jnp.asarray(problem.colouring, jnp.int32)
-        self._corners = [[jnp.asarray(problem.chunk_corners(g, s)) for s in range(len(g.chunks))]
-                         for g in problem.groups]
+        corners = [[problem.chunk_corners(g, s) for s in range(len(g.chunks))] for g in problem.groups]
+        self._corners = [[jnp.asarray(c) for c in cs] for cs in corners]
+        table = neighbour_table(np.asarray(problem.triangles), problem.num_vertices)
+        self._neighbours = jnp.asarray(table)
+        self._slots = [[jnp.asarray(pair_slots(c.reshape(-1, 3), table)) for c in cs] for cs in corners]
         options = jaxlight.compiler_options()
         self._jit = lambda f: jax.jit(f, compiler_options=options) if options else jax.jit(f)
 
@@ -80,7 +90,7 @@ class Engine:
         p = self.problem
         colours = jnp.asarray(colours, self.dtype)
         u = jnp.asarray(u, self.dtype)
-        rs, ws, vs, jus = [], [], [], []
+        rs, ws, vs, jus, ss = [], [], [], [], []
         for gi, g in enumerate(p.groups):
             def make(g=g):
                 f = p.linearized_fn(g)
@@ -97,9 +107,17 @@ class Engine:
                 args = (colours, u, data, self._corners[gi][s], self._classes)
                 r, w, ju = self._compiled(("lin", gi), make, *args)(*args)
                 rs.append(r), ws.append(w), vs.append(self._corners[gi][s].reshape(-1, 3)), jus.append(ju)
+                ss.append(self._slots[gi][s])
         cat = (lambda xs: xs[0]) if len(rs) == 1 else jnp.concatenate
         J = SparseJacobian(cat(ws), cat(vs), p.num_vertices)
-        return Linearization(colours, u, cat(rs), J, cat(jus))
+        return Linearization(colours, u, cat(rs), J, cat(jus), cat(ss))
+
+    def _operator(self, J: SparseJacobian, h, slots):
+        """(matvec, diagonal) of ``J^T H J`` (module docstring of :mod:`.linear`)."""
+        if self.operator == "normal":
+            A = assemble(J, h, slots, self._neighbours)
+            return A.mv, A.diagonal()
+        return (lambda x: J.normal_mv(h, x)), J.diagonal(h)
 
     # -------------------------------------------------------------- the colour step
 
@@ -109,15 +127,16 @@ class Engine:
         def make():
             loss, delta, rtol, ms = self.loss, self.delta, self.rtol, self.max_steps
 
-            def prog(J, r):
+            def prog(J, r, slots):
                 h = robust_weights(r, loss, delta)
-                x, steps, ok = normal_solve(J, -J.rmv(h * r), h, rtol=rtol, max_steps=ms)
+                mv, diag = self._operator(J, h, slots)
+                x, steps, ok = normal_solve(mv, diag, -J.rmv(h * r), rtol=rtol, max_steps=ms)
                 r2 = r + J.mv(x)
                 return x, steps, ok, self._loss(r, loss, delta), self._loss(r2, loss, delta)
 
             return prog
 
-        return self._compiled("step", make, lin.J, lin.r)(lin.J, lin.r)
+        return self._compiled("step", make, lin.J, lin.r, lin.slots)(lin.J, lin.r, lin.slots)
 
     def projected_globals(self, lin: Linearization):
         """``X`` (N, 3, p) with ``(J^T H J) X_j = J^T H ju_j`` (p CG solves at once): the
@@ -126,11 +145,12 @@ class Engine:
         def make():
             loss, delta, rtol, ms = self.loss, self.delta, self.rtol, self.max_steps
 
-            def prog(J, r, ju):
+            def prog(J, r, ju, slots):
                 h = robust_weights(r, loss, delta)
+                mv, diag = self._operator(J, h, slots)
 
                 def one(col):
-                    x, _, _ = normal_solve(J, J.rmv(h * col), h, rtol=rtol, max_steps=ms)
+                    x, _, _ = normal_solve(mv, diag, J.rmv(h * col), rtol=rtol, max_steps=ms)
                     return x, col - J.mv(x)
 
                 x, red = jax.vmap(one, in_axes=-1, out_axes=-1)(ju)
@@ -138,7 +158,8 @@ class Engine:
 
             return prog
 
-        return self._compiled("project", make, lin.J, lin.r, lin.ju)(lin.J, lin.r, lin.ju)
+        args = (lin.J, lin.r, lin.ju, lin.slots)
+        return self._compiled("project", make, *args)(*args)
 
     def loss_of(self, lin: Linearization) -> float:
         """sum rho(r) at the linearisation's point (float64, on the host)."""

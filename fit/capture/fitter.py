@@ -80,26 +80,40 @@ class CaptureResult:
         return "\n".join(lines)
 
 
+ABSORBED = 1e-4  # |reduced column| / |column| below this: the colours absorb the parameter's effect
+
+
 def _check_effect(engine: Engine, lin) -> None:
-    """FitError for a free global with no effect on the photos at the start."""
+    """FitError for a free global with no effect on the photos at the start, or one whose
+    effect the free colours absorb exactly (its reduced Jacobian column vanishes)."""
     prob = engine.problem
     if not prob.num_globals:
         return
-    _, jr, _ = jax.device_get(engine.projected_globals(lin)) if prob.free_colours else (None, lin.ju, None)
-    norms = np.sqrt(np.sum(np.asarray(jr, np.float64) ** 2, axis=(0, 1)))
+    ju = np.asarray(lin.ju, np.float64)
+    full = np.sqrt(np.sum(ju ** 2, axis=(0, 1)))
+    if prob.free_colours:
+        _, jr, _ = jax.device_get(engine.projected_globals(lin))
+        reduced = np.sqrt(np.sum(np.asarray(jr, np.float64) ** 2, axis=(0, 1)))
+    else:
+        reduced = full
     k = 0
     for p in prob.spec.params:
-        n = norms[k:k + p.raw_size]
+        f, r = full[k:k + p.raw_size], reduced[k:k + p.raw_size]
         k += p.raw_size
-        if np.all(n <= 1e-12 * max(norms.max(initial=0.0), 1e-300)):
-            why = ""
-            if p.field == "spot_cutoff":
-                why = (" (with per-vertex lighting the photos depend on the cutoff only through which vertices "
-                       "are inside the cone: its gradient is zero; use shading PER_FRAGMENT, whose fit smooths the "
-                       "cone's edge over a pixel, or fit the cutoff with fit.fit_cutoff on one view)")
-            raise FitError(f"--free {p.name}: changing it does not change any photo at the start (its gradient, with "
-                           f"the colours solved, is zero){why}; allowed: parameters that affect the images: fix it, "
-                           "or start it where it matters")
+        cutoff = (" (per vertex the photos depend on a spot cutoff only through which vertices are inside the "
+                  "cone, so its gradient is zero: use shading PER_FRAGMENT, whose fit smooths the cone's edge over a "
+                  "pixel, or fix the cutoff)") if p.field == "spot_cutoff" else ""
+        if np.all(f <= 1e-12 * max(full.max(initial=0.0), 1e-300)):
+            raise FitError(f"--free {p.name}: changing it does not change any photo at the start (its gradient is "
+                           f"zero){cutoff}; allowed: parameters that affect the images: fix it, or start it where it "
+                           "matters")
+        if np.all(r <= ABSORBED * f):
+            raise FitError(f"--free {p.name}: with the per-vertex colours free, its effect on the photos is absorbed "
+                           "by the colours (with the colours solved its gradient is zero: "
+                           f"{float(np.max(r / np.maximum(f, 1e-300))):.1e} of its own), so the photos do not determine "
+                           "it; allowed: a parameter the colours cannot mimic: with per-vertex (Gouraud) shading a "
+                           "diffuse light's change is a per-vertex factor, so fit lights with shading PER_FRAGMENT "
+                           "(the light then varies inside each triangle), or fix it")
 
 
 def fit_capture(problem: CaptureProblem, *, loss: str = "l2", loss_scale: float = 0.05, progress: bool = True,

@@ -122,6 +122,11 @@ class CaptureProblem:
         self.u0 = self.spec.raw_init() if self.spec else np.zeros(0)
         self.world = self.spec.state if self.spec else state
         self.settings = scene.settings
+        # a free cutoff per fragment: the cone's edge box-filtered over a pixel, so that it has a gradient
+        self.spot_antialias = self.settings.shading == "PER_FRAGMENT" and any(n.endswith("spot_cutoff") for n in others)
+        if self.spot_antialias:
+            self.notes.append("a free spot cutoff with per-fragment shading: rendered with spot_antialias=True (the "
+                              "cone's edge box-filtered over one pixel) so that the cutoff has a gradient")
         self.devices = list(jax.devices()) if devices is None else list(devices)
         keep = self.spec.keep if self.spec else ()
         eye0 = [to_eye(self.world, jnp.asarray(c.modelview, dtype)) for c in cameras]
@@ -219,7 +224,8 @@ class CaptureProblem:
         scene = jaxlight.Scene(state=state, mesh=Mesh(self.positions, self.normals, self.triangles, cols),
                                camera=jaxlight.Camera(modelview=modelview, projection=projection, width=width,
                                                       height=height), settings=self.settings)
-        return jaxlight.render(scene, "hard", features=self.features, fragments=fragments)
+        return jaxlight.render(scene, "hard", features=self.features, fragments=fragments,
+                               spot_antialias=self.spot_antialias)
 
     def chunk_residuals(self, colours, u, data, width: int, height: int) -> Float[Array, "B H W 3"]:
         """Weighted residuals of one chunk of views (traceable)."""
