@@ -106,6 +106,7 @@ from .result import Result
 from .solver import solve
 from .photo import Target, TargetError, load_target
 from .cutoff import CutoffResult, fit_cutoff
+from .staged import solve_all, zero_gradient
 
 __all__ = ["ALLOWED_NAMES", "FitError", "FreeSet", "Param", "Problem", "Result", "View", "free", "solve",
-           "Target", "TargetError", "load_target", "CutoffResult", "fit_cutoff"]
+           "Target", "TargetError", "load_target", "CutoffResult", "fit_cutoff", "solve_all", "zero_gradient"]

@@ -69,8 +69,10 @@ def cone_angles(scene, light: int, state=None) -> np.ndarray:
     return np.degrees(np.arccos(c))
 
 
-def fit_cutoff(problem: Problem, name: str = "lights[0].spot_cutoff", u=None, *, batch: int = 32) -> CutoffResult:
-    """Exact search of the cutoff ``name`` (a free, shared parameter of ``problem``)."""
+def fit_cutoff(problem: Problem, name: str = "lights[0].spot_cutoff", u=None, *, batch: int = 32,
+               window: tuple[float, float] | None = None) -> CutoffResult:
+    """Exact search of the cutoff ``name`` (a free, shared parameter of ``problem``);
+    ``window=(lo, hi)`` searches only the intervals inside it (degrees)."""
     if name not in problem.shared.names:
         raise FitError(f"fit_cutoff: {name!r} is not a shared free parameter of the problem "
                        f"(free: {list(problem.shared.names)})")
@@ -88,24 +90,33 @@ def fit_cutoff(problem: Problem, name: str = "lights[0].spot_cutoff", u=None, *,
     angles = np.concatenate([cone_angles(v.scene, light, st) for v, st in zip(problem.views, states)])
     angles = np.unique(angles[np.isfinite(angles) & (angles > 0) & (angles < 90)])
     lo, hi = p.transform.lo, p.transform.hi
+    if window is not None:
+        lo, hi = max(lo, float(window[0])), min(hi, float(window[1]))
+        if not lo < hi:
+            raise FitError(f"fit_cutoff: window = {window!r} is outside the bounds {p.transform.describe()}")
     edges = np.concatenate([[lo], angles[(angles > lo) & (angles < hi)], [hi]])
     mids = 0.5 * (edges[:-1] + edges[1:])
     raw = p.transform.inverse(mids)
 
     args = problem.args()
     base = jnp.asarray(u, jnp.result_type(float))
+    cache = problem.__dict__.setdefault("_cutoff_losses", {})  # one compiled search per problem and offset
+    if offset not in cache:
+        @jax.jit
+        def losses(raws, base, args):
+            def one(r):
+                r_ = problem.residuals(base.at[offset].set(r), args)
+                return 0.5 * jnp.sum(r_ * r_)
 
-    @jax.jit
-    def losses(raws):
-        def one(r):
-            r_ = problem.residuals(base.at[offset].set(r), args)
-            return 0.5 * jnp.sum(r_ * r_)
+            return jax.lax.map(one, raws)
 
-        return jax.lax.map(one, raws)
+        cache[offset] = losses
+    losses = cache[offset]
 
     pad = (-len(raw)) % batch
     raws = np.concatenate([raw, np.full(pad, raw[-1])]).reshape(-1, batch)
-    L = np.concatenate([np.asarray(losses(jnp.asarray(r, base.dtype)), np.float64) for r in raws])[:len(raw)]
+    L = np.concatenate([np.asarray(losses(jnp.asarray(r, base.dtype), base, args), np.float64)
+                        for r in raws])[:len(raw)]
     k = int(np.argmin(L))
     a = b = k
     while a > 0 and L[a - 1] == L[k]:
