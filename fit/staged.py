@@ -36,7 +36,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .cutoff import fit_cutoff
-from .params import FitError
+from .errors import FitError
 from .problem import Problem, View
 from .result import Result
 from .solver import solve

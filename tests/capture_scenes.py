@@ -22,10 +22,7 @@ import numpy as np
 
 from jaxlight import io as jio
 
-try:
-    from tests.reference import reference_shade
-except ImportError:  # the reference moves into the package
-    from jaxlight.reference import reference_shade  # type: ignore[no-redef]
+from jaxlight.reference import reference_shade
 
 __all__ = ["icosphere", "torus", "albedo_pattern", "orbit_views", "supersample", "write_capture", "lit_scene"]
 

@@ -20,12 +20,12 @@ import time
 import equinox as eqx
 import jax
 import numpy as np
-import tqdm
 
 import jaxlight
 from jaxlight.mesh import Mesh
 
-from ..params import FitError, natural_jacobian
+from ..errors import FitError
+from ..params import natural_jacobian
 from .albedo import solve_colours
 from .engine import Engine
 from .problem import CaptureProblem
@@ -119,6 +119,8 @@ def _check_effect(engine: Engine, lin) -> None:
 def fit_capture(problem: CaptureProblem, *, loss: str = "l2", loss_scale: float = 0.05, progress: bool = True,
                 search_evaluations: int = 200, lm_steps: int = 30) -> CaptureResult:
     """Fit ``problem`` (module docstring)."""
+    import tqdm  # as fit.solve: only when a fit runs
+
     engine = Engine(problem, loss=loss, loss_scale=loss_scale)
     t0 = time.perf_counter()
     bar = tqdm.tqdm(desc="fit [capture]", disable=not progress, leave=False)

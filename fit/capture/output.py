@@ -26,16 +26,12 @@ import re
 import numpy as np
 
 from jaxlight import io as jio
+from jaxlight.files import atomic_write
 from jaxlight.scene import scene_to_dict
 
 from ..photo import side_by_side
 
-__all__ = ["write_fitted", "write_report", "outputs_of", "atomic_write"]
-
-try:  # moving from jaxlight.scene to jaxlight.files
-    from jaxlight.files import atomic_write
-except ImportError:
-    from jaxlight.scene import atomic_write
+__all__ = ["write_fitted", "write_report", "outputs_of"]
 
 
 def outputs_of(path: str) -> tuple[str, str]:

@@ -39,7 +39,8 @@ from jaxtyping import Array, Float
 import jaxlight
 from jaxlight.mesh import Mesh
 
-from ..params import FitError, FreeSet, free
+from ..errors import FitError
+from ..params import FreeSet, free
 from .colouring import corner_vertices, vertex_colouring
 
 __all__ = ["CaptureProblem", "COLOURS", "to_eye"]

@@ -31,7 +31,7 @@ import dataclasses
 import numpy as np
 from jaxtyping import Float
 
-from ..params import FitError
+from ..errors import FitError
 
 __all__ = ["Intrinsics", "ViewSpec", "ViewsError", "projection_matrix", "clip_planes", "OPENCV_TO_OPENGL",
            "check_rotation"]

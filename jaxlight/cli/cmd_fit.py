@@ -7,6 +7,7 @@ import math
 import os
 from typing import Callable, Sequence
 
+from . import fit_capture
 from .shared import CommandError, add_soft_options, check_folder, info, soft_settings
 
 FIT_SOLVERS = ("lm", "gn", "dogleg", "bfgs", "adam")
@@ -21,10 +22,12 @@ def add(sub) -> None:
         "result table with standard errors, and write the fitted scene and a side-by-side PNG "
         "(target | fit | scaled |difference|). Several --target options fit several images at once: "
         "each pairs with the scene of the same rank (SCENE.json first, then each --scene), or all "
-        "with SCENE.json when no --scene is given; the freed parameters are shared.",
+        "with SCENE.json when no --scene is given; the freed parameters are shared. With --views (a "
+        "transforms.json or a COLMAP model) instead of --target: a capture, many photos with their cameras, "
+        "and --free mesh.colors fits the per-vertex colours (docs/fitting.md, 'Fitting a capture').",
     )
     p.add_argument("scene", metavar="SCENE.json", help="the scene file (the start values and everything fixed)")
-    p.add_argument("--target", metavar="IMAGE", action="append", required=True,
+    p.add_argument("--target", metavar="IMAGE", action="append", default=[],
                    help="a target image (.exr, .png, .jpg, .npy) of the viewport's size; repeat for several views")
     p.add_argument("--scene", dest="scenes", metavar="SCENE.json", action="append", default=[],
                    help="the scene of the 2nd, 3rd, ... --target (different camera, lights or object)")
@@ -64,6 +67,7 @@ def add(sub) -> None:
                    help="target | fit | |difference| image (default: FITTED_side_by_side.png beside -o)")
     p.add_argument("--no-side-by-side", action="store_true", help="do not write the side-by-side image")
     add_soft_options(p)
+    fit_capture.add_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -132,13 +136,19 @@ def run(args) -> int:
 
     from ..scene import SceneError, load_scene, save_scene
 
-    out, side = _fit_outputs(args)
-    soft = soft_settings(args)
     names = [n.strip() for group in args.free for n in group.split(",") if n.strip()]
     if not names:
         raise CommandError("--free: no parameter named; allowed: comma-separated state paths, e.g. front.diffuse")
     if args.max_steps < 1:
         raise CommandError(f"--max-steps = {args.max_steps}: allowed: an integer >= 1")
+    if args.views is not None:
+        return fit_capture.run(args, names, _assignments(args.bounds, "--bounds", _bound),
+                               _assignments(args.init, "--init", _init))
+    fit_capture.check_unused(args)
+    if not args.target:
+        raise CommandError("--target: missing; allowed: one or more target images, or --views for a capture")
+    out, side = _fit_outputs(args)
+    soft = soft_settings(args)
     targets = args.target
     if args.scenes and len(args.scenes) != len(targets) - 1:
         raise CommandError(
@@ -176,9 +186,18 @@ def run(args) -> int:
               f"{int((t.saturated & t.mask).sum())} saturated" + (f", {t.nonfinite} not finite" if t.nonfinite else ""))
     spec = fit.free(scenes[0].state, names, bounds=bounds or None, init=init or None)
     per_view = [n.strip() for group in args.per_view for n in group.split(",") if n.strip()]
+    # a free cutoff per fragment is smooth with the cone's edge box-filtered (per vertex: fit.solve_all's search)
+    antialias = args.mode == "hard" and any(n.endswith("spot_cutoff") for n in names) and all(
+        s.settings.shading == "PER_FRAGMENT" for s in scenes)
+    if antialias:
+        info("fit: a free spot cutoff with per-fragment shading: the cone's edge is box-filtered over a pixel "
+             "(spot_antialias) so that the cutoff has a gradient")
     problem = fit.Problem(views, spec, mode=args.mode, per_view=per_view, gain=args.gain, loss=args.loss,
-                          loss_scale=args.loss_scale, exclude_saturated=not args.keep_saturated, soft=soft)
-    result = fit.solve(problem, solver=args.solver, max_steps=args.max_steps, progress=args.progress)
+                          loss_scale=args.loss_scale, exclude_saturated=not args.keep_saturated, soft=soft,
+                          spot_antialias=antialias)
+    result = fit.solve_all(problem, solver=args.solver, max_steps=args.max_steps, progress=args.progress)
+    if result.code == "not_fitted":
+        raise CommandError(f"fit: {result.message}; nothing written")
 
     print(result.table())
     print(f"solver {args.solver}: {result.code}: {result.message}")
