@@ -1,16 +1,14 @@
-"""Synthetic captures for the capture-fit tests, made WITHOUT jaxlight's renderer.
+"""Synthetic captures: photographs made WITHOUT jaxlight's renderer, with their cameras.
 
-The photographs come from a small float64 NumPy supersampling rasterizer written here:
-per pixel ``S x S`` subsamples, a z-buffer per subsample, perspective-correct barycentric
-interpolation, back faces culled, and the float64 NumPy reference of the lighting equation
-(:mod:`tests.reference`, independent of jaxlight) evaluated per subsample on the
-interpolated position, normal and albedo (as a ray tracer shades a smooth mesh; or, with
-``per_pixel=False``, at the vertices and interpolated, Gouraud's way). A pixel's
-colour is the mean over its covered subsamples (straight alpha) and its alpha the covered
-fraction, so edges are antialiased as a camera's are. Then Gaussian noise on the
-sRGB-encoded values and 8-bit quantisation, written as RGBA PNG files. Cameras are written
-both as a nerfstudio ``transforms.json`` and as a binary COLMAP model (written by pycolmap
-itself), in the same world frame.
+For the walkthrough (``examples/make_capture.py``), the benchmark (``jaxlight bench --only
+capture``) and the tests. The photographs come from the float64 NumPy supersampling
+rasterizer :func:`jaxlight.reference.supersample.supersample` (the lighting equation of
+:mod:`jaxlight.reference`, per subsample on interpolated attributes by default; antialiased
+edges, alpha = coverage), then Gaussian noise on the sRGB-encoded values and 8-bit
+quantisation, written as RGBA PNG files. The cameras are written both as a nerfstudio
+``transforms.json`` and as a binary COLMAP model (by pycolmap itself, when installed), in
+the same world frame; ``scene.json`` holds the mesh (start colours grey) and the lights in
+world coordinates.
 """
 
 from __future__ import annotations
@@ -21,10 +19,9 @@ import os
 import numpy as np
 
 from jaxlight import io as jio
+from jaxlight.reference.supersample import supersample
 
-from jaxlight.reference import reference_shade
-
-__all__ = ["icosphere", "torus", "albedo_pattern", "orbit_views", "supersample", "write_capture", "lit_scene"]
+__all__ = ["icosphere", "torus", "albedo_pattern", "orbit_views", "write_capture", "write_colmap", "lit_scene"]
 
 
 def icosphere(subdivisions: int = 3, radius: float = 1.0):
@@ -100,86 +97,14 @@ def orbit_views(n: int, width: int, height: int, distance: float = 3.6, fovy: fl
     return out
 
 
-def _rasterize(u, v, z, triangles, width: int, height: int, S: int):
-    """Per subsample: the nearest front-facing triangle (-1: none) and its perspective-correct
-    barycentrics, by a z-buffer over the triangles' bounding boxes."""
-    zbuf = np.full((height * S, width * S), np.inf)
-    face = np.full((height * S, width * S), -1, np.int64)
-    bary = np.zeros((height * S, width * S, 3))
-    for f, t in enumerate(np.asarray(triangles)):
-        x, y, zz = u[t], v[t], z[t]
-        area = (x[1] - x[0]) * (y[2] - y[0]) - (x[2] - x[0]) * (y[1] - y[0])
-        if not area < 0:  # image y points down: counter-clockwise seen from outside is negative
-            continue
-        i0, i1 = max(int(np.floor(y.min() * S)), 0), min(int(np.ceil(y.max() * S)), height * S)
-        j0, j1 = max(int(np.floor(x.min() * S)), 0), min(int(np.ceil(x.max() * S)), width * S)
-        if i0 >= i1 or j0 >= j1:
-            continue
-        sy, sx = np.meshgrid((np.arange(i0, i1) + 0.5) / S, (np.arange(j0, j1) + 0.5) / S, indexing="ij")
-        w0 = (x[1] - sx) * (y[2] - sy) - (x[2] - sx) * (y[1] - sy)
-        w1 = (x[2] - sx) * (y[0] - sy) - (x[0] - sx) * (y[2] - sy)
-        w2 = area - w0 - w1
-        inside = (w0 <= 0) & (w1 <= 0) & (w2 <= 0)
-        if not inside.any():
-            continue
-        q = np.stack([w0, w1, w2], -1) / area / zz  # screen barycentrics over view depth
-        depth = 1.0 / q.sum(-1)
-        zb = zbuf[i0:i1, j0:j1]
-        win = inside & (depth < zb)
-        zb[win] = depth[win]
-        face[i0:i1, j0:j1][win] = f
-        bary[i0:i1, j0:j1][win] = q[win] * depth[win][:, None]
-    return face, bary
-
-
-def supersample(scene: dict, positions, normals, triangles, colours, view, fx, fy, cx, cy, width: int,
-                height: int, samples: int = 4, per_pixel: bool = True) -> np.ndarray:
-    """The (H, W, 4) float64 straight-alpha image of the module docstring. ``scene``: the
-    lighting dict (:func:`lit_scene`, lights in world coordinates); ``colours`` (N, 3).
-    ``per_pixel``: the lighting equation evaluated at every subsample on the interpolated
-    position, normal (renormalised) and colour, as a ray tracer shades a smooth mesh;
-    False: at the vertices, the lit colours interpolated (Gouraud)."""
-    p = np.asarray(positions, np.float64)
-    nrm = np.asarray(normals, np.float64)
-    tri = np.asarray(triangles)
-    eye = p @ view[:3, :3].T + view[:3, 3]
-    z = -eye[:, 2]
-    assert np.all(z > 0), "the test renderer does not clip: keep the mesh in front of every camera"
-    u = fx * eye[:, 0] / z + cx
-    v = fy * (-eye[:, 1]) / z + cy
-    S = samples
-    face, bary = _rasterize(u, v, z, tri, width, height, S)
-    hit = face >= 0
-    corners = tri[face[hit]]  # (Q, 3)
-    b = bary[hit][..., None]  # (Q, 3, 1)
-
-    def shade(pos, nor, col):
-        d = {k: val for k, val in scene.items() if k != "cull_face"}
-        d["mesh"] = {"positions": pos, "normals": nor, "colors": np.c_[col, np.ones(len(pos))]}
-        d["modelview"], d["light_modelview"] = view, view
-        d["normalize"] = True
-        return reference_shade(d)["front"][:, :3]
-
-    if per_pixel:
-        lit = shade((b * p[corners]).sum(1), (b * nrm[corners]).sum(1), (b * np.asarray(colours)[corners]).sum(1))
-    else:
-        lit = (b * shade(p, nrm, colours)[corners]).sum(1)
-    cbuf = np.zeros(face.shape + (3,))
-    cbuf[hit] = lit
-    covered = hit.reshape(height, S, width, S)
-    col = cbuf.reshape(height, S, width, S, 3)
-    n = covered.sum(axis=(1, 3))
-    rgb = col.sum(axis=(1, 3)) / np.maximum(n, 1)[..., None]
-    return np.concatenate([rgb, (n / S ** 2)[..., None]], -1)
-
-
 def write_capture(folder: str, scene: dict, positions, normals, triangles, albedo, views, width: int, height: int,
                   *, noise: float = 0.006, seed: int = 0, samples: int = 4, start_colour: float = 0.5,
-                  colmap: bool = True, per_pixel: bool = True) -> dict:
+                  colmap: bool = True, per_pixel: bool = True, scene_extra: dict | None = None) -> dict:
     """Write a capture folder: ``images/view_K.png`` (RGBA, 8-bit sRGB, noise ``noise`` on the
     encoded values), ``transforms.json``, ``sparse/0`` (COLMAP binary, when ``colmap``) and
-    ``scene.json`` (the mesh with every colour ``start_colour``, the scene's lights). Returns
-    the clean linear images and paths."""
+    ``scene.json`` (the mesh with every colour ``start_colour``, the scene's lights, and
+    ``scene_extra`` such as ``{"shading": "PER_FRAGMENT"}``). Returns the clean linear
+    images and the paths."""
     rng = np.random.default_rng(seed)
     os.makedirs(os.path.join(folder, "images"), exist_ok=True)
     frames, clean = [], []
@@ -197,7 +122,7 @@ def write_capture(folder: str, scene: dict, positions, normals, triangles, albed
     if colmap:
         write_colmap(os.path.join(folder, "sparse", "0"), views, width, height)
     n = len(positions)
-    start = {**scene, "mesh": {"positions": np.asarray(positions).tolist(), "normals": np.asarray(normals).tolist(),
+    start = {**scene, **(scene_extra or {}), "mesh": {"positions": np.asarray(positions).tolist(), "normals": np.asarray(normals).tolist(),
                                "triangles": np.asarray(triangles).tolist(),
                                "colors": np.c_[np.full((n, 3), start_colour), np.ones(n)].tolist()}}
     with open(os.path.join(folder, "scene.json"), "w") as f:
