@@ -21,9 +21,11 @@ runs) with two guards:
 
    (Per fragment, a free cutoff is smooth with ``Problem(spot_antialias=True)``, which
    ``jaxlight fit`` turns on by itself.)
-2. After solving, a parameter whose raw value did not change at all while the solve says
-   it converged makes the result's ``code`` ``"not_fitted"`` (not a success) with a warning
-   naming it: never a reported success with a parameter that did not move.
+2. After solving, a parameter whose raw value did not change at all and whose gradient is
+   zero at the end too (the solve could not move it) makes the result's ``code``
+   ``"not_fitted"`` (not a success) with a warning naming it: never a reported success with
+   a parameter that did not move. (One that started at the optimum has a gradient column
+   and passes.)
 """
 
 from __future__ import annotations
@@ -138,13 +140,23 @@ def _per_fragment(settings):
 
 
 def _checked(problem: Problem, result: Result, u0, exempt=()) -> Result:
+    """``result`` with ``code = "not_fitted"`` when a parameter (not in ``exempt``) did not
+    move (beyond the working precision's rounding of the start) and has no gradient at the
+    end either: the solve could not have moved it."""
     if not result.success:
         return result
     owner = np.asarray(problem.raw_owner())
-    du = np.asarray(result.u, np.float64) - np.asarray(u0, np.float64)
-    still = [n for i, n in enumerate(problem.names) if n not in exempt and np.all(du[owner == i] == 0)]
+    u0 = np.asarray(u0, np.float64)
+    du = np.abs(np.asarray(result.u, np.float64) - u0)
+    eps = float(jnp.finfo(jnp.result_type(float)).eps)  # u0 goes through the working dtype and back
+    fixed = du <= 64 * eps * (1 + np.abs(u0))
+    still = [n for i, n in enumerate(problem.names) if n not in exempt and np.all(fixed[owner == i])]
+    if still:
+        dead = set(zero_gradient(problem, result.u))
+        still = [n for n in still if n in dead]
     if still:
         result.code = "not_fitted"
-        result.warnings.append(f"{', '.join(still)} did not move from the start value: not fitted")
+        result.warnings.append(f"{', '.join(still)} did not move from the start value and has no gradient: not "
+                               "fitted")
         result.message = f"not fitted: {', '.join(still)} did not move ({result.message})"
     return result
