@@ -10,10 +10,12 @@
       sigma^2 = sum h r^2 / (m - q - p)
       Cov(C_c) = sigma^2 A_c^-1,            A_c = J_c^T H J_c  (sparse, per channel c)
 
-  the diagonal of ``A_c^-1`` by a dense Cholesky factor up to ``DENSE_LIMIT`` determined
-  vertices, and by sparse LU solves for unit vectors beyond. A direction that the photos do
-  not determine (an eigenvalue of the unit-diagonal ``A_c`` below ``RCOND``, a checkerboard
-  of vertices smaller than a pixel) gives ``inf`` for the vertices in it, never NaN. With
+  the diagonal of ``A_c^-1`` from a dense Cholesky factor (LAPACK ``potrf``/``potri``) up to
+  ``DENSE_LIMIT`` determined vertices, and by sparse LU solves for unit vectors beyond.
+  Where the unit-diagonal ``A_c`` is not safely positive definite, an eigendecomposition
+  finds the directions the photos do not determine (eigenvalues below ``RCOND``, a
+  checkerboard of vertices smaller than a pixel): ``inf`` for the vertices in them, never
+  NaN. With
   free globals, the colours' marginal variance adds the globals' part: ``X Cov(u) X^T``
   with X the colours' response to each global (:mod:`fit.capture.varpro`), and
   ``Cov(u) = sigma^2 (J_r^T H J_r)^-1`` with the reduced Jacobian ``J_r``.
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.linalg
+import scipy.linalg.lapack
 import scipy.sparse
 import scipy.sparse.linalg
 
@@ -69,6 +72,11 @@ def _inverse_diagonal(A: scipy.sparse.csc_matrix) -> np.ndarray:
     S = scipy.sparse.diags(1 / d) @ A @ scipy.sparse.diags(1 / d)  # unit diagonal
     if n <= DENSE_LIMIT:
         M = S.toarray()
+        c, info = scipy.linalg.lapack.dpotrf(M, lower=1)
+        if info == 0 and np.all(np.abs(np.diag(c)) > np.sqrt(RCOND)):  # positive definite: from the Cholesky factor
+            inv, info = scipy.linalg.lapack.dpotri(c, lower=1)
+            if info == 0:
+                return np.diag(inv) / d ** 2
         lam, V = np.linalg.eigh(M)
         null = lam < RCOND * max(lam.max(initial=0.0), 1e-300)
         inv = (V[:, ~null] ** 2 / lam[~null]).sum(axis=1)
