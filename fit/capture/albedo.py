@@ -30,7 +30,8 @@ __all__ = ["ColourSolve", "solve_colours"]
 class ColourSolve:
     """The colours at fixed globals ``u``: ``colours`` (N, 3), the linearisation at them
     (``lin``, for the statistics), ``loss`` (sum rho of the residuals there), the ``history``
-    of ``(seconds, loss)`` per Gauss-Newton step, the CG steps of each, and ``warnings``."""
+    of ``(seconds, loss)`` per Gauss-Newton step, the CG steps of each, ``iterates`` (the
+    colours after each step, for the benchmark's time to an accuracy) and ``warnings``."""
 
     colours: np.ndarray
     lin: Linearization
@@ -39,6 +40,7 @@ class ColourSolve:
     cg_steps: list
     iterations: int
     warnings: list
+    iterates: list = dataclasses.field(default_factory=list)
 
 
 def solve_colours(engine: Engine, u, colours0, *, max_iterations: int = 8, tol: float = 1e-4,
@@ -47,7 +49,7 @@ def solve_colours(engine: Engine, u, colours0, *, max_iterations: int = 8, tol: 
     ``progress``: a tqdm bar to update, or None."""
     t0 = time.perf_counter() if t0 is None else t0
     colours = jnp.asarray(colours0, engine.dtype)
-    history, steps, warnings = [], [], []
+    history, steps, warnings, iterates = [], [], [], []
     lin = engine.linearize(colours, u)
     loss = None
     it = 0
@@ -64,6 +66,7 @@ def solve_colours(engine: Engine, u, colours0, *, max_iterations: int = 8, tol: 
         new = np.clip(np.asarray(colours, np.float64) + dc, 0.0, 1.0)
         moved = float(np.max(np.abs(new - np.asarray(colours, np.float64)), initial=0.0))
         colours = jnp.asarray(new, engine.dtype)
+        iterates.append((time.perf_counter() - t0, new))
         lin = engine.linearize(colours, u)
         loss = engine.loss_of(lin)
         history.append((time.perf_counter() - t0, loss))
@@ -74,4 +77,4 @@ def solve_colours(engine: Engine, u, colours0, *, max_iterations: int = 8, tol: 
             break
     else:
         warnings.append(f"the colours still moved after {max_iterations} Gauss-Newton steps")
-    return ColourSolve(np.asarray(colours, np.float64), lin, float(loss), history, steps, it, warnings)
+    return ColourSolve(np.asarray(colours, np.float64), lin, float(loss), history, steps, it, warnings, iterates)

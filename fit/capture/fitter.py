@@ -62,6 +62,7 @@ class CaptureResult:
     scene: jaxlight.Scene
     warnings: list
     notes: list
+    iterates: list = dataclasses.field(default_factory=list)  # (seconds, colours) after each colour step
 
     @property
     def unseen(self) -> int:
@@ -183,7 +184,7 @@ def fit_capture(problem: CaptureProblem, *, loss: str = "l2", loss_scale: float 
                          value_stderr=value_se, u=np.asarray(u, np.float64), rmse=rmse, loss=sol.loss,
                          history=history, compile_time=engine.compile_time,
                          solve_time=max(wall - engine.compile_time, 0.0), cg_steps=sol.cg_steps, scene=scene,
-                         warnings=warnings, notes=notes)
+                         warnings=warnings, notes=notes, iterates=list(sol.iterates))
 
 
 def _fitted_scene(problem: CaptureProblem, rgba: np.ndarray, u) -> jaxlight.Scene:

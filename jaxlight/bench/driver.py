@@ -17,7 +17,7 @@ crash is its own) and writes into ``--out``:
 
 Suites (in this order): ``lighting`` (``bench_lighting``), ``render`` (``bench_render``),
 ``accuracy`` (``bench_accuracy``), ``per_fragment`` (``bench_per_fragment``) and ``fit``
-(``bench_fit``); a suite whose module is absent, or that needs an optional dependency that
+(``bench_fit``), ``capture`` (``bench_capture``); a suite whose module is absent, or that needs an optional dependency that
 is not installed (:mod:`.optional`), is skipped with a note. Sizes: ``smoke``
 (seconds: the smallest sizes, for the tests; render, per_fragment, fit and the images of
 accuracy are skipped),
@@ -43,9 +43,9 @@ from .optional import missing
 
 HERE = Path(__file__).resolve().parent
 SIZES = ("smoke", "quick", "full")
-SUITES = ("lighting", "render", "accuracy", "per_fragment", "fit")
+SUITES = ("lighting", "render", "accuracy", "per_fragment", "fit", "capture")
 MODULES = {"lighting": "bench_lighting", "render": "bench_render", "accuracy": "bench_accuracy",
-           "per_fragment": "bench_per_fragment", "fit": "bench_fit"}
+           "per_fragment": "bench_per_fragment", "fit": "bench_fit", "capture": "bench_capture"}
 # Wall-clock limit of one suite's process (s): a suite that overruns is reported, not waited for.
 TIMEOUT_S = {"smoke": 300, "quick": 240, "full": 2400}
 
@@ -112,8 +112,15 @@ def _fit(size: str, out: Path) -> None:
     _by_convention("fit")(size, out)
 
 
+def _capture(size: str, out: Path) -> None:
+    why = missing("tqdm")  # fit.capture's progress bar, as fit.solve's
+    if why:
+        raise _Skip(f"capture needs tqdm: {why}")
+    _by_convention("capture")(size, out)
+
+
 RUNNERS = {"lighting": _lighting, "render": _render, "accuracy": _accuracy, "per_fragment": _per_fragment,
-           "fit": _fit}
+           "fit": _fit, "capture": _capture}
 
 
 class _Skip(Exception):
