@@ -2,9 +2,9 @@
 
 Two programs are compiled per problem, whatever the number of views:
 
-* per image size, :meth:`CaptureProblem.linearized_fn` for one chunk of views (the
-  residuals and their JVPs along the K colour classes and the p globals), turned into the
-  sparse colour Jacobian's non-zeros inside the same program; every chunk of that size
+* per image size, :meth:`CaptureProblem.linearization_program` for one chunk of views
+  (the residuals and their JVPs along the K colour classes and the p globals, turned into
+  the sparse colour Jacobian's non-zeros inside the same program); every chunk of that size
   reuses it;
 * the colour step (:func:`fit.capture.linear.normal_solve` with the robust weights, the
   step's predicted residuals and the loss), and, when globals are free, the same solve for
@@ -93,15 +93,7 @@ class Engine:
         rs, ws, vs, jus, ss = [], [], [], [], []
         for gi, g in enumerate(p.groups):
             def make(g=g):
-                f = p.linearized_fn(g)
-
-                def prog(c, q, data, corners, classes):
-                    r, jc, ju = f(c, q, data)
-                    w = p.corner_weights(jc, corners, classes) if p.num_classes else jnp.zeros(r.shape[:-1] + (3, 3),
-                                                                                               r.dtype)
-                    return r.reshape(-1, 3), w.reshape(-1, 3, 3), jnp.moveaxis(ju, 0, -1).reshape(r.size // 3, 3, ju.shape[0])
-
-                return prog
+                return p.linearization_program(g.width, g.height)
 
             for s, data in enumerate(g.chunks):
                 args = (colours, u, data, self._corners[gi][s], self._classes)

@@ -182,10 +182,14 @@ class CaptureProblem:
         self.groups = [self._group(w, h, ks) for (w, h), ks in sizes.items()]
         self.num_residuals = 3 * int(sum((w > 0).sum() for w in self.weights))
 
+    def _chunk(self, width: int, height: int, n: int) -> int:
+        n_dev = len(self.devices)
+        chunk = max(1, min(n, PIXEL_BUDGET // (width * height)))
+        return -(-chunk // n_dev) * n_dev
+
     def _group(self, width: int, height: int, ks: list[int]) -> Group:
         n_dev = len(self.devices)
-        chunk = max(1, min(len(ks), PIXEL_BUDGET // (width * height)))
-        chunk = -(-chunk // n_dev) * n_dev
+        chunk = self._chunk(width, height, len(ks))
         padded = ks + [-1] * ((-len(ks)) % chunk)
         dtype = jnp.result_type(float)
         chunks = []
@@ -244,8 +248,9 @@ class CaptureProblem:
 
         return jax.vmap(one)(mv, pj, frags, photo, sw)
 
-    def linearized_fn(self, group: Group):
-        """``f(colours, u, data) -> (r, colour_jvps, global_jvps)`` for a chunk of ``group``:
+    def linearized_fn(self, width: int, height: int):
+        """``f(colours, u, data) -> (r, colour_jvps, global_jvps)`` for a chunk of views of
+        ``width x height``:
         the residuals (B, H, W, 3), their JVPs along the K colour classes' indicators
         (K, B, H, W, 3) and along the p raw globals (p, B, H, W, 3), from one
         ``jax.linearize`` at ``(colours, u)``."""
@@ -254,8 +259,7 @@ class CaptureProblem:
         p = self.num_globals
 
         def f(colours, u, data):
-            r, jvp = jax.linearize(lambda c, q: self.chunk_residuals(c, q, data, group.width, group.height),
-                                   colours, u)
+            r, jvp = jax.linearize(lambda c, q: self.chunk_residuals(c, q, data, width, height), colours, u)
             zc, zu = jnp.zeros_like(colours), jnp.zeros_like(u)
             jc = (jax.vmap(lambda e: jvp(jnp.broadcast_to(e[:, None], colours.shape), zu))(onehot)
                   if self.num_classes else jnp.zeros((0,) + r.shape, r.dtype))
@@ -263,6 +267,20 @@ class CaptureProblem:
             return r, jc, ju
 
         return f
+
+    def linearization_program(self, width: int, height: int):
+        """``prog(colours, u, data, corners, classes) -> (r (R, 3), W (R, 3, 3), ju (R, 3, p))``
+        for a chunk of views of this size: :meth:`linearized_fn` with the class JVPs turned
+        into the colour Jacobian's non-zeros (:meth:`corner_weights`)."""
+        f = self.linearized_fn(width, height)
+
+        def prog(c, q, data, corners, classes):
+            r, jc, ju = f(c, q, data)
+            w = self.corner_weights(jc, corners, classes) if self.num_classes else jnp.zeros(r.shape[:-1] + (3, 3),
+                                                                                             r.dtype)
+            return r.reshape(-1, 3), w.reshape(-1, 3, 3), jnp.moveaxis(ju, 0, -1).reshape(r.size // 3, 3, ju.shape[0])
+
+        return prog
 
     def corner_weights(self, jc: Float[Array, "K B H W 3"], corners: Array, classes: Array) -> Array:
         """The colour Jacobian's non-zeros ``(B, H, W, 3 corners, 3 channels)`` from the class

@@ -107,7 +107,7 @@ def _in_process(folder: str, repeats: int) -> dict:
 
 
 def in_process(folder: str, cache: str, repeats: int) -> dict:
-    cmd = [sys.executable, "-m", __name__, "--worker", folder, str(repeats)]
+    cmd = [sys.executable, "-m", "jaxlight.bench.bench_capture", "--worker", folder, str(repeats)]
     p = subprocess.run(cmd, env=_env(cache), capture_output=True, text=True, timeout=1800)
     line = next((x for x in p.stdout.splitlines() if x.startswith("RESULT ")), None)
     if p.returncode != 0 or line is None:
