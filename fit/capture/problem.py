@@ -119,7 +119,10 @@ class CaptureProblem:
                 i, c = bad[0]
                 raise FitError(f"mesh.colors[{i}][{c}] = {self.colours0[i, c]:g} is the start of a free colour "
                                "outside [0, 1]; allowed: start colours in [0, 1]")
-        self.spec: FreeSet | None = free(state, others, bounds=bounds, init=init) if others else None
+        try:
+            self.spec: FreeSet | None = free(state, others, bounds=bounds, init=init) if others else None
+        except FitError as e:
+            raise FitError(f"{e}; and {COLOURS} (the per-vertex colours)" if "allowed:" in str(e) else str(e)) from None
         self.notes: list[str] = list(self.spec.notes) if self.spec else []
         self.u0 = self.spec.raw_init() if self.spec else np.zeros(0)
         self.world = self.spec.state if self.spec else state
