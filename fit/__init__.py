@@ -97,6 +97,22 @@ e.g. a smooth fit's ``result.u``).
 ---------------------------------------------------
 ``fit.load_target(path, width, height, srgb=None, mask=None) -> Target``: EXR (linear), PNG
 (8/16 bit) and JPEG, sRGB decoded when asked, masks from alpha or a separate image.
+
+7. Every freed parameter fitted: :func:`solve_all` (``fit.staged``)
+-------------------------------------------------------------------
+``fit.solve_all(problem, **solve_kwargs)`` is :func:`solve` (what ``jaxlight fit`` runs)
+that refuses a parameter whose gradient is zero at the start (naming it, why, and what to
+do), fits a per-vertex spot cutoff by a per-fragment antialiased surrogate fit then the
+exact interval search alternating with the smooth solve, and never reports a success with
+a parameter that could not move (``code = "not_fitted"``).
+
+8. Captures: :mod:`fit.views`, :mod:`fit.capture`
+-------------------------------------------------
+Many photos with their cameras (``transforms.json`` or a COLMAP model, :mod:`fit.views`)
+and per-vertex colours (``"mesh.colors"``) with thousands of unknowns, optionally with a few
+globals (a light): :class:`fit.capture.CaptureProblem`, :func:`fit.capture.fit_capture`,
+:func:`fit.capture.write_fitted`; ``jaxlight fit SCENE.json --views ...``. Walkthrough:
+``docs/fitting.md``, "Fitting a capture".
 """
 
 from .errors import FitError

@@ -23,7 +23,7 @@ import pytest
 import jaxlight
 from fit.capture import CaptureProblem, Photo
 from fit.capture.albedo import solve_colours
-from fit.capture.colouring import corner_vertices, neighbour_table, vertex_colouring
+from fit.capture.colouring import neighbour_table, vertex_colouring
 from fit.capture.engine import Engine
 from fit.capture.linear import assemble
 from fit.capture.stats import visibility

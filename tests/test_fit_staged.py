@@ -13,7 +13,6 @@ no effect is refused with a message that says why and what to do.
 from __future__ import annotations
 
 import json
-import os
 
 import numpy as np
 import pytest

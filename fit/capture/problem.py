@@ -30,7 +30,6 @@ from __future__ import annotations
 import dataclasses
 from typing import Sequence
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np

@@ -31,7 +31,6 @@ import dataclasses
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import scipy.optimize
 
