@@ -209,6 +209,7 @@ SHARDED = textwrap.dedent(r"""
 """)
 
 
+@pytest.mark.slow
 def test_sharded_views_match_single_device():
     env = dict(os.environ)
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()

@@ -91,6 +91,7 @@ def test_parameter_without_effect_is_refused():
         fit.solve_all(problem, progress=False)
 
 
+@pytest.mark.slow
 def test_a_parameter_that_did_not_move_is_not_a_success():
     from fit.staged import _checked
 
