@@ -190,3 +190,31 @@ def test_photo_of_the_wrong_size_is_an_error(tmp_path):
     views, _ = read_views(str(tmp_path / "transforms.json"))
     with pytest.raises(TargetError, match=r"frames\[1\].*view_1.png' is 98x64 pixels .* viewport is 96x64"):
         load_photos(views)
+
+
+def test_masks_folder_and_alpha_weights(tmp_path):
+    """--masks DIR (COLMAP's IMAGE.png naming or the same stem), ANDed with the alpha; the
+    alpha is the weight; a missing mask is an error naming the photo."""
+    from fit.capture import load_photos
+
+    _write(str(tmp_path), _views())
+    rgba = np.full((H, W, 4), 0.5, np.float32)
+    rgba[:, :10, 3] = 0.0  # outside the object
+    rgba[:, 10:20, 3] = 0.25  # its antialiased edge
+    jio.write_image(str(tmp_path / "images" / "view_0.png"), rgba)
+    masks = tmp_path / "masks"
+    masks.mkdir()
+    m = np.ones((H, W, 4), np.float32)
+    m[:5] = 0.0
+    m[..., 3] = 1.0
+    jio.write_image(str(masks / "view_0.png.png"), m)  # COLMAP's naming
+    jio.write_image(str(masks / "view_1.png"), np.ones((H, W, 4), np.float32))
+    views, _ = read_views(str(tmp_path / "transforms.json"))
+    with pytest.raises(ViewsError, match=r"--masks .*: no mask for view_2.png \(tried"):
+        load_photos(views, str(masks))
+    jio.write_image(str(masks / "view_2.png"), np.ones((H, W, 4), np.float32))
+    _, photos = load_photos(views, str(masks))
+    w = photos[0].weight
+    assert np.all(w[:5] == 0) and np.all(w[:, :10] == 0)
+    np.testing.assert_allclose(w[5:, 10:20], 64 / 255, atol=1e-6)  # 0.25 in 8 bits
+    np.testing.assert_allclose(w[5:, 20:], 128 / 255, atol=1e-6)  # alpha 0.5 in 8 bits
