@@ -46,6 +46,9 @@ def test_capture_options_without_views(small, capsys, argv, words):
     (lambda i, o: ["--target", i["scene"]], ["--target and --views"]),
     (lambda i, o: ["--masks", os.path.join(os.path.dirname(i["scene"]), "nomasks")], ["--masks", "not a folder"]),
     (lambda i, o: ["--free", "lights[0].positoin"], ["lights[0].positoin", "did you mean", "and mesh.colors"]),
+    (lambda i, o: ["--gain"], ["--gain is not used with --views"]),
+    (lambda i, o: ["--mode", "soft"], ["--mode soft", "allowed with --views: hard"]),
+    (lambda i, o: ["--solver", "adam"], ["--solver adam", "allowed with --views: lm"]),
 ])
 def test_capture_user_errors(small, tmp_path, capsys, edit, words):
     folder, info = small

@@ -71,9 +71,16 @@ def run(args, *, names: list[str], bounds: dict, init: dict, error) -> int:
         error(f"--loss {args.loss}: allowed with --views: l2, huber")
     if args.target:
         error("--target and --views: give the photos through the views file (and --images), not --target")
-    for opt in ("scenes", "per_view", "mask"):
+    unused = {"scenes": "--scene", "per_view": "--per-view", "mask": "--mask (use --masks DIR)", "gain": "--gain",
+              "side_by_side": "--side-by-side (use --report DIR)", "no_side_by_side": "--no-side-by-side"}
+    for opt, flag in unused.items():
         if getattr(args, opt, None):
-            error(f"--{opt.replace('_', '-').rstrip('s') if opt != 'scenes' else 'scene'} is not used with --views")
+            error(f"{flag} is not used with --views")
+    if getattr(args, "mode", "hard") != "hard":
+        error(f"--mode {args.mode}: a capture fit rasterizes hard (OpenGL's coverage); allowed with --views: hard")
+    if getattr(args, "solver", "lm") != "lm":
+        error(f"--solver {args.solver}: a capture fit solves the colours by CG and the globals by Nelder-Mead and "
+              "Levenberg-Marquardt; allowed with --views: lm (the default)")
     try:
         scene = jaxlight.load_scene(args.scene)
     except SceneError as e:
@@ -84,7 +91,8 @@ def run(args, *, names: list[str], bounds: dict, init: dict, error) -> int:
               f"{args.views}; the model matrix is the identity)" + (", except camera.near/far" if planes else ""))
     try:
         views, notes = read_views(args.views, args.images)
-        views, photos = load_photos(views, args.masks, srgb=args.srgb)
+        views, photos = load_photos(views, args.masks, srgb=args.srgb,
+                                    exclude_saturated=not getattr(args, "keep_saturated", False))
         cams = gl_cameras(views, scene.mesh.positions, planes.get("near"), planes.get("far"))
     except (FitError, TargetError) as e:
         error(str(e))

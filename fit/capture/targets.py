@@ -64,9 +64,10 @@ def _size(path: str) -> tuple[int, int]:
     return w, h
 
 
-def load_photos(views: list[ViewSpec], masks: str | None = None,
-                srgb: bool | None = None) -> tuple[list[ViewSpec], list[Photo]]:
-    """(views with their intrinsics resolved, photos): each view's photograph and weight."""
+def load_photos(views: list[ViewSpec], masks: str | None = None, srgb: bool | None = None,
+                exclude_saturated: bool = True) -> tuple[list[ViewSpec], list[Photo]]:
+    """(views with their intrinsics resolved, photos): each view's photograph and weight
+    (``exclude_saturated=False`` keeps the saturated pixels)."""
     if masks is not None and not os.path.isdir(masks):
         raise ViewsError(f"--masks {masks}: not a folder; allowed: a folder of mask images named like the photos")
     out_views, photos = [], []
@@ -80,7 +81,7 @@ def load_photos(views: list[ViewSpec], masks: str | None = None,
         except TargetError as e:
             raise TargetError(f"{v.source}: {e}") from None
         alpha = np.clip(t.image[..., 3], 0.0, 1.0) if t.alpha_mask else np.ones(t.mask.shape, np.float32)
-        weight = np.where(t.fit_mask(), alpha, 0.0).astype(np.float32)
+        weight = np.where(t.fit_mask(exclude_saturated), alpha, 0.0).astype(np.float32)
         inside = int((weight > 0).sum())
         if inside == 0:
             raise ViewsError(f"{v.source}: the photo {v.image} has no pixel to fit (every pixel is masked out or "
