@@ -227,3 +227,29 @@ def test_sharded_views_match_single_device():
     np.testing.assert_allclose(r2[:n], r1, atol=1e-6)
     assert np.all(r2[n:] == 0)  # the padding view has weight 0
     np.testing.assert_allclose(out["two"]["colours"], out["one"]["colours"], atol=1e-4)
+
+
+def test_inverse_diagonal_dense_and_sparse_paths_agree(monkeypatch):
+    """diag(A^-1) of the per-channel normal matrix: Cholesky (dense), sparse LU (large
+    meshes) and numpy's inverse agree; a direction no photo determines gives inf."""
+    import scipy.sparse
+
+    from fit.capture import stats
+
+    rng = np.random.default_rng(0)
+    n = 300
+    B = scipy.sparse.random(900, n, density=0.02, random_state=1) + scipy.sparse.eye(900, n)
+    A = (B.T @ B).tocsc()
+    want = np.diag(np.linalg.inv(A.toarray()))
+    dense = stats._inverse_diagonal(A)
+    monkeypatch.setattr(stats, "DENSE_LIMIT", 10)
+    sparse = stats._inverse_diagonal(A)
+    np.testing.assert_allclose(dense, want, rtol=1e-8)
+    np.testing.assert_allclose(sparse, want, rtol=1e-8)
+    monkeypatch.setattr(stats, "DENSE_LIMIT", 4000)
+    v = rng.normal(size=n)
+    S = A.toarray() + 1e3 * np.outer(v, v)  # well determined ...
+    S[:2, :2] = [[1.0, 1.0], [1.0, 1.0]]  # ... except vertices 0 and 1 together
+    S[:2, 2:] = S[2:, :2] = 0.0
+    out = stats._inverse_diagonal(scipy.sparse.csc_matrix(S))
+    assert np.all(np.isinf(out[:2])) and np.all(np.isfinite(out[2:]))

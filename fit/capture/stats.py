@@ -82,7 +82,10 @@ def _inverse_diagonal(A: scipy.sparse.csc_matrix) -> np.ndarray:
         inv = (V[:, ~null] ** 2 / lam[~null]).sum(axis=1)
         bad = (np.abs(V[:, null]) >= 0.05).any(axis=1) if null.any() else np.zeros(n, bool)
         return np.where(bad, np.inf, inv) / d ** 2
-    lu = scipy.sparse.linalg.splu(S.tocsc())
+    try:
+        lu = scipy.sparse.linalg.splu(S.tocsc())
+    except RuntimeError:  # exactly singular: some direction is not determined, and sparse LU cannot say which
+        return np.full(n, np.inf)
     out = np.empty(n)
     for s in range(0, n, 256):
         e = np.zeros((n, min(256, n - s)))
