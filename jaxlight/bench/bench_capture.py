@@ -11,9 +11,10 @@ transforms.json, scene shading per fragment.
     FITTED.json`` in a fresh interpreter, the wall clock of the whole process (imports
     included): cold (an empty persistent compilation cache) and warm (the same cache again),
     with the command's own split of compile and solve time.
-(b) **Accuracy against time**: in a fresh interpreter with an empty cache, from before the
-    problem is built (rasterization and compilation included) to each colour step: the
-    albedo RMS on the vertices facing a camera; the time to RMS 0.01 and 0.005.
+(b) **Accuracy against time**: the first fit of (c)'s base configuration (a fresh
+    interpreter, an empty cache), from before the problem is built (rasterization and
+    compilation included) to each colour step: the albedo RMS on the vertices facing a
+    camera; the time to RMS 0.01 and 0.005.
 (c) **Growth**: compile and solve time (cold, then warm in the same process) and the RMS
     against the number of views (4 x 128^2, ...), the resolution and the vertex count.
 
@@ -122,9 +123,8 @@ def run(quick: bool, tmp: str) -> dict:
     cache = os.path.join(tmp, "cache_command")
     out["command"] = {"cold": command_wall(base, cache),
                       "warm": [command_wall(base, cache) for _ in range(1 if quick else 3)]}
-    out["accuracy"] = in_process(base, os.path.join(tmp, "cache_accuracy"), 1)["runs"][0]
     grid = {"views": [4, 2] if quick else [4, 2, 8, 16], "size": [64] if quick else [64, 256],
-            "subdivisions": [2] if quick else [2, 4]}
+            "subdivisions": [] if quick else [2, 4]}
     out["growth"], done = [], set()
     for axis, values in grid.items():
         for v in values:
@@ -137,6 +137,8 @@ def run(quick: bool, tmp: str) -> dict:
             make_capture(folder, **kw)
             runs = in_process(folder, os.path.join(tmp, "cache_" + "_".join(map(str, key))), 2)["runs"]
             out["growth"].append({"axis": axis, "value": v, **kw, "cold": runs[0], "warm": runs[1]})
+    # (b): the base configuration's cold run, timed from before its problem was built
+    out["accuracy"] = out["growth"][0]["cold"]
     return out
 
 
