@@ -36,7 +36,7 @@ W = H = 24
 
 
 def small_problem(subdivisions=1, n_views=2, free=("mesh.colors",), shading="PER_VERTEX", outliers=0, seed=0,
-                  light=(2.5, 2.0, 2.2), per_pixel=False, samples=2):
+                  light=(2.5, 2.0, 2.2), per_pixel=False, samples=2, widths=None):
     P, N, T = icosphere(subdivisions)
     A = albedo_pattern(P)
     lit = lit_scene(light)
@@ -44,13 +44,15 @@ def small_problem(subdivisions=1, n_views=2, free=("mesh.colors",), shading="PER
     photos, specs = [], []
     rng = np.random.default_rng(seed)
     for k, (view, fx, fy, cx, cy) in enumerate(views):
-        img = supersample(lit, P, N, T, A, view, fx, fy, cx, cy, W, H, samples=samples, per_pixel=per_pixel)
+        w = W if widths is None else widths[k]
+        cx += (w - W) / 2
+        img = supersample(lit, P, N, T, A, view, fx, fy, cx, cy, w, H, samples=samples, per_pixel=per_pixel)
         rgb = img[..., :3].copy()
         if outliers:
             idx = rng.choice(np.flatnonzero(img[..., 3].ravel() > 0.99), outliers, replace=False)
             rgb.reshape(-1, 3)[idx] = 1.0 - 1e-3  # specular-like spikes (not saturated codes)
         photos.append(Photo(rgb.astype(np.float32), img[..., 3].astype(np.float32), f"v{k}", ""))
-        specs.append(ViewSpec(f"v{k}", "", view, Intrinsics(fx, fy, cx, cy, W, H), f"v{k}"))
+        specs.append(ViewSpec(f"v{k}", "", view, Intrinsics(fx, fy, cx, cy, w, H), f"v{k}"))
     d = {**lit, "shading": shading, "mesh": {"positions": P, "normals": N, "triangles": T,
                                              "colors": np.c_[np.full((len(P), 3), 0.5), np.ones(len(P))]}}
     scene = jaxlight.scene_from_dict(d)
@@ -170,6 +172,17 @@ def test_pixel_centre_photos_give_the_albedo_exactly():
     seen = pixels >= 3
     err = np.abs(sol.colours[seen] - A[seen])
     assert err.max() < 2e-3, err.max()
+
+
+@pytest.mark.slow
+def test_views_of_different_sizes():
+    """Views of two sizes: two programs, one problem; pixel-centre photos give the albedo."""
+    prob, A = small_problem(n_views=3, samples=1, widths=[24, 32, 24])
+    assert sorted((g.width, len(g.views)) for g in prob.groups) == [(24, 2), (32, 1)]
+    sol = solve_colours(Engine(prob), prob.u0, prob.colours0)
+    pixels, views = visibility(prob.corners, prob.weights, prob.num_vertices)
+    seen = pixels >= 3
+    assert np.abs(sol.colours[seen] - A[seen]).max() < 2e-3 and views.max() >= 2
 
 
 def test_huber_resists_outliers():
