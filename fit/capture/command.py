@@ -85,6 +85,9 @@ def run(args, *, names: list[str], bounds: dict, init: dict, error) -> int:
         scene = jaxlight.load_scene(args.scene)
     except SceneError as e:
         error(f"{args.scene}: {e}")
+    if scene.state.lighting and scene.settings.shading == "PER_VERTEX":
+        _info(f"note: {args.scene} shades per vertex (Gouraud, OpenGL's default) while photos are shaded per pixel: "
+              'with "shading": "PER_FRAGMENT" the fit models them better (and can fit a light)')
     planes, ignored = _scene_camera(args.scene)
     if ignored:
         _info(f"warning: {args.scene}: {', '.join(ignored)} ignored with --views (each view's camera comes from "
