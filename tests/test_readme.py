@@ -53,7 +53,9 @@ def test_readme_snippets_run_as_written(tmp_path, monkeypatch):
             exec(compile(item, "README.md", "exec"), {"__name__": "__readme__"})
         elif kind == "script":
             monkeypatch.setattr(sys, "argv", item)
-            runpy.run_path(item[0], run_name="__main__")
+            with pytest.raises(SystemExit) as exit_:
+                runpy.run_path(item[0], run_name="__main__")
+            assert exit_.value.code in (0, None), item
         else:
             if item[:1] == ["demo"]:
                 continue  # the set-up command; tests/test_cli.py runs the demo
