@@ -39,8 +39,12 @@ def test_report_json_records_every_measurement_with_machine_spread_compile_and_m
     ms = report["measurements"]
     suites = {m["suite"] for m in ms}
     assert suites == {"lighting", "accuracy"}
-    # lighting: forward, general kernel, backward and NumPy of one case; accuracy: f32 and f64
-    assert sum(m["suite"] == "lighting" for m in ms) == 4 and sum(m["suite"] == "accuracy" for m in ms) == 2
+    # lighting: forward, backward and NumPy of one case, and forward and backward of every
+    # evaluation side by side; accuracy: f32 and f64
+    from jaxlight.bench.bench_lighting import VARIANTS
+
+    assert sum(m["suite"] == "lighting" for m in ms) == 3 + 2 * len(VARIANTS)
+    assert sum(m["suite"] == "accuracy" for m in ms) == 2
     for m in ms:
         assert all(m["machine"].get(k) for k in MACHINE_KEYS), m["machine"]
         assert 0 < m["min_ms"] <= m["median_ms"] <= m["max_ms"], m
