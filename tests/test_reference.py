@@ -457,35 +457,37 @@ def test_enum_spelling():
     assert_rgba(front(a), front(b))
 
 
-@pytest.mark.parametrize("patch", [
-    {"material": {"shininess": -1}},
-    {"material": {"shininess": 129}},
-    {"lights": [{"enabled": True, "spot_cutoff": 95}]},
-    {"lights": [{"enabled": True, "spot_exponent": 200}]},
-    {"lights": [{"enabled": True, "linear_attenuation": -0.5}]},
-    {"lights": [{"enabled": True, "position": [0, 0, 0, 0]}]},
-    {"lights": [{"enabled": True, "colour": [1, 1, 1, 1]}]},
-    {"light_model": {"color_control": "SEPARATE"}},
-    {"color_material": {"enabled": True, "mode": "SHININESS"}},
-    {"modelview": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]},
-    {"modelview": np.diag([1.0, 1.0, 0.0, 1.0]).tolist()},
-    {"camera": {"eye": [0, 0, 5], "center": [0, 0, 0], "up": [0, 1, 0]},
-     "modelview": np.eye(4).tolist()},
-    {"current_color": [1, 1, 1]},
-    {"lights": [{"enabled": True, "position": [0, 0, 0, 1],
-                 "constant_attenuation": 0.0}]},
+@pytest.mark.parametrize("patch, match", [
+    ({"material": {"shininess": -1}}, r"material\.front\.shininess: -1\.0 is outside \[0, 128\]"),
+    ({"material": {"shininess": 129}}, r"material\.front\.shininess: 129\.0 is outside"),
+    ({"lights": [{"enabled": True, "spot_cutoff": 95}]}, r"lights\[0\]\.spot_cutoff: 95\.0 is not in \[0, 90\]"),
+    ({"lights": [{"enabled": True, "spot_exponent": 200}]}, r"lights\[0\]\.spot_exponent: 200\.0 is outside"),
+    ({"lights": [{"enabled": True, "linear_attenuation": -0.5}]}, r"lights\[0\]\.linear_attenuation: -0\.5"),
+    ({"lights": [{"enabled": True, "position": [0, 0, 0, 0]}]}, r"lights\[0\]\.position: .*nonzero xyz"),
+    ({"lights": [{"enabled": True, "colour": [1, 1, 1, 1]}]}, r"lights\[0\]: unknown keys \['colour'\]"),
+    ({"light_model": {"color_control": "SEPARATE"}}, r"light_model\.color_control: .*got 'SEPARATE'"),
+    ({"color_material": {"enabled": True, "mode": "SHININESS"}}, r"color_material\.mode: .*got 'SHININESS'"),
+    ({"modelview": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}, r"modelview: expected shape 4x4"),
+    ({"modelview": np.diag([1.0, 1.0, 0.0, 1.0]).tolist()}, r"modelview: the upper-left 3x3 is singular"),
+    ({"camera": {"eye": [0, 0, 5], "center": [0, 0, 0], "up": [0, 1, 0]},
+      "modelview": np.eye(4).tolist()}, r"camera: give either camera or modelview"),
+    ({"current_color": [1, 1, 1]}, r"current_color: expected shape 4"),
+    ({"lights": [{"enabled": True, "position": [0, 0, 0, 1],
+                  "constant_attenuation": 0.0}]}, r"lights\[0\]: attenuation denominator .* is 0"),
 ])
-def test_invalid_input_raises(patch):
+def test_invalid_input_raises(patch, match):
+    # the message names the field: a ValueError from elsewhere (numpy's LinAlgError is one)
+    # does not count
     scene = make_scene()
     scene.update(patch)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=match):
         reference_shade(scene)
 
 
 def test_invalid_mesh_raises():
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"mesh\.normals: expected shape 1x3"):
         reference_shade(make_scene(normals=[(0, 0, 1), (0, 0, 1)]))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"mesh\.positions: required"):
         reference_shade({"lighting": True, "mesh": {"primitive": {"type": "sphere"}}})
 
 
