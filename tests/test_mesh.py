@@ -100,14 +100,38 @@ def test_cylinder_caps():
 
 
 def test_primitive_from_spec_builds():
-    m = jm.primitive_from_spec({"type": "sphere", "radius": 2, "segments": 8, "rings": 4})
-    ref = jm.sphere(2.0, 8, 4)
-    for a, b in zip(m[:3], ref[:3]):
-        np.testing.assert_array_equal(a, b)
-    assert len(jm.primitive_from_spec({"type": "box", "size": [1, 2, 3]}).positions) == 24
-    assert len(jm.primitive_from_spec({"type": "torus"}).triangles) == 2 * 48 * 24
-    jm.primitive_from_spec({"type": "cylinder", "caps": False, "height": 0.5})
-    jm.primitive_from_spec({"type": "plane", "segments_x": 3, "width": 1.0})
+    """Each parameter a spec gives reaches the builder (the rest are the documented
+    defaults): the vertex and triangle counts of the docstrings' formulas and the extents
+    the sizes imply, and the same arrays as the function of that name."""
+    cases = [
+        # spec, function, (vertices, triangles), max |x|, |y|, |z|, max radius in xy
+        ({"type": "sphere", "radius": 2, "segments": 8, "rings": 4}, lambda: jm.sphere(2.0, 8, 4),
+         (9 * 5, 2 * 8 * 3), (2.0, 2.0, 2.0), 2.0),
+        ({"type": "box", "size": [1, 2, 3]}, lambda: jm.box((1.0, 2.0, 3.0)), (24, 12), (0.5, 1.0, 1.5), None),
+        ({"type": "torus"}, jm.torus, (49 * 25, 2 * 48 * 24), (1.3, 1.3, 0.3), 1.3),
+        ({"type": "torus", "major_radius": 2.0, "minor_radius": 0.5, "segments": 6, "sides": 5},
+         lambda: jm.torus(2.0, 0.5, 6, 5), (7 * 6, 2 * 6 * 5), (2.5, None, None), 2.5),
+        ({"type": "cylinder", "caps": False, "height": 0.5}, lambda: jm.cylinder(height=0.5, caps=False),
+         (2 * 33, 2 * 32), (1.0, 1.0, 0.25), 1.0),
+        ({"type": "cylinder", "radius": 0.3, "segments": 5}, lambda: jm.cylinder(radius=0.3, segments=5),
+         (4 * 6, 2 * 5 + 2 * 5), (0.3, None, 1.0), 0.3),
+        ({"type": "plane", "segments_x": 3, "width": 1.0}, lambda: jm.plane(width=1.0, segments_x=3),
+         (4 * 2, 2 * 3), (0.5, 1.0, 0.0), None),
+        ({"type": "plane", "height": 4.0, "segments_y": 2}, lambda: jm.plane(height=4.0, segments_y=2),
+         (2 * 3, 2 * 2), (1.0, 2.0, 0.0), None),
+    ]
+    for spec, make, (nv, nt), extent, radius in cases:
+        m = jm.primitive_from_spec(spec)
+        p = m.positions.astype(np.float64)
+        assert (len(p), len(m.triangles)) == (nv, nt), spec
+        for axis, e in enumerate(extent):
+            if e is not None:
+                np.testing.assert_allclose(np.abs(p[:, axis]).max(), e, atol=1e-6, err_msg=f"{spec}: axis {axis}")
+        if radius is not None:
+            np.testing.assert_allclose(np.hypot(p[:, 0], p[:, 1]).max(), radius, atol=1e-6, err_msg=str(spec))
+        ref = make()
+        for name in ("positions", "normals", "triangles"):
+            np.testing.assert_array_equal(getattr(m, name), getattr(ref, name), err_msg=f"{spec}: {name}")
 
 
 @pytest.mark.parametrize(
