@@ -193,6 +193,21 @@ def test_camera_is_glu_look_at_and_perspective():
     np.testing.assert_allclose(s.camera.modelview, transform.look_at([1, 2, 5], [0, 0, 0], [0, 1, 0]), atol=1e-6)
     np.testing.assert_allclose(s.camera.projection, transform.perspective(40, 2.0, 0.5, 20), rtol=1e-6)
     assert (s.camera.width, s.camera.height) == (80, 40)
+    # independently of jaxlight.transform: gluLookAt moves the eye to the origin, looks down
+    # -z at the centre, keeps the up vector in the upper half of the y-z plane and is a rotation
+    mv = np.asarray(s.camera.modelview, np.float64)
+    np.testing.assert_allclose(mv @ [1, 2, 5, 1], [0, 0, 0, 1], atol=1e-6)
+    forward = -np.array([1.0, 2.0, 5.0]) / np.sqrt(30.0)
+    np.testing.assert_allclose(mv[:3, :3] @ forward, [0, 0, -1], atol=1e-6)
+    np.testing.assert_allclose(mv[:3, :3] @ mv[:3, :3].T, np.eye(3), atol=1e-6)
+    assert np.linalg.det(mv[:3, :3]) > 0
+    up = mv[:3, :3] @ [0.0, 1.0, 0.0]
+    assert abs(up[0]) < 1e-6 and up[1] > 0
+    # gluPerspective as its manual writes it: f = cot(fovy / 2)
+    f = 1 / np.tan(np.radians(20.0))
+    expected = np.array([[f / 2, 0, 0, 0], [0, f, 0, 0],
+                         [0, 0, (20 + 0.5) / (0.5 - 20), 2 * 20 * 0.5 / (0.5 - 20)], [0, 0, -1, 0]])
+    np.testing.assert_allclose(s.camera.projection, expected, rtol=1e-6, atol=1e-7)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -289,6 +304,9 @@ def test_file_mesh_relative_to_the_scene_file(tmp_path, monkeypatch):
 def test_homogeneous_positions_and_colors():
     s = load_scene({"mesh": {"positions": [[0, 0, 0, 1], [2, 0, 0, 2]], "colors": [[1, 0, 0, 1], [0, 1, 0, 1]], "triangles": []}})
     assert s.mesh.positions.shape == (2, 4) and s.mesh.colors.shape == (2, 4)
+    # kept as written: w is the lighting's and the rasterizer's business, not the loader's
+    np.testing.assert_array_equal(s.mesh.positions, [[0, 0, 0, 1], [2, 0, 0, 2]])
+    np.testing.assert_array_equal(s.mesh.colors, [[1, 0, 0, 1], [0, 1, 0, 1]])
 
 
 # ---------------------------------------------------------------------------------------------
