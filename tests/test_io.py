@@ -236,6 +236,10 @@ def test_jpeg_read_approximately(tmp_path):
     Image.fromarray((rgb[..., 0] * 255).astype(np.uint8)).save(tmp_path / "g.jpeg")
     grey = jio.read_image(tmp_path / "g.jpeg")
     np.testing.assert_array_equal(grey[..., 0], grey[..., 2])
+    np.testing.assert_array_equal(grey[..., 1], grey[..., 0])
+    # the grey codes themselves (floor of x * 255), to JPEG's loss as above; alpha opaque
+    assert np.abs(grey[..., 0] - np.floor(rgb[..., 0] * 255) / 255).max() < 0.04
+    np.testing.assert_array_equal(grey[..., 3], 1.0)
 
 
 def test_read_npy_shapes(tmp_path):
@@ -276,14 +280,14 @@ def test_nan_keeps_existing_file(tmp_path):
     path = tmp_path / "keep.png"
     jio.write_image(path, np.ones((2, 2, 4)))
     before = path.read_bytes()
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"keep\.png.*NaN.*nothing written"):
         jio.write_image(path, np.full((2, 2, 4), np.nan))
     assert path.read_bytes() == before
     assert os.listdir(tmp_path) == ["keep.png"]
 
 
 def test_unwritable_directory(tmp_path):
-    with pytest.raises(OSError):
+    with pytest.raises(FileNotFoundError, match="missing"):
         jio.write_image(tmp_path / "missing" / "x.png", np.zeros((1, 1, 4)))
     assert os.listdir(tmp_path) == []
 
