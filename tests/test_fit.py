@@ -232,7 +232,11 @@ def test_standard_errors_match_linear_regression():
     se2, warns2 = standard_errors(J2, float(r @ r), m, np.eye(4), [0, 1, 2, 3], [0, 1, 2, 3], ["a", "b", "c", "d"])
     assert np.isfinite(se2["a"]) and all(np.isinf(se2[k]) for k in "bcd")
     assert any("b has no effect" in w for w in warns2) and any("c and d are not identifiable" in w for w in warns2)
-    assert np.isclose(se2["a"], np.sqrt((r @ r) / (m - 4) / (J[:, 0] @ J[:, 0] - 0)), rtol=0.5)
+    # a stays determined: its variance is the same for any generalised inverse of J^T J, so it
+    # is the regression on a and one of the collinear pair (c) with m - 4 degrees of freedom
+    X = np.column_stack([J[:, 0], J[:, 2]])
+    ref_a = np.sqrt((r @ r) / (m - 4) * np.linalg.inv(X.T @ X)[0, 0])
+    assert np.isclose(se2["a"], ref_a, rtol=1e-10), (se2["a"], ref_a)
 
 
 # ------------------------------------------------------------------------------- the solvers
