@@ -96,6 +96,14 @@ def test_image_pareto_plot_and_flattening(tmp_path):
     assert report.plot_accuracy_images(res, tmp_path / "a.png")
     with Image.open(tmp_path / "a.png") as im:
         assert im.format == "PNG"
+        drawn = np.asarray(im.convert("L"), np.float64)
+    # the points are drawn: moving one changes the picture (axes and titles alone would not)
+    moved = {**res, "images": {**res["images"], "points": [res["images"]["points"][0],
+                                                            {**res["images"]["points"][1], "time": t(9.0)}]}}
+    assert report.plot_accuracy_images(moved, tmp_path / "b.png")
+    with Image.open(tmp_path / "b.png") as im:
+        other = np.asarray(im.convert("L"), np.float64)
+    assert other.shape != drawn.shape or np.abs(other - drawn).sum() > 0
     ms = report.measurements("accuracy", res)
     assert [m["path"] for m in ms] == ["images.points[0].time", "images.points[1].time"]
     assert [m["compile_s"] for m in ms] == [1.0, 2.0] and [m["peak_rss_mib"] for m in ms] == [300.0, 310.0]
@@ -114,11 +122,16 @@ def test_bench_errors_name_the_option(argv, message, capsys, tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-def test_absent_suites_are_skipped_with_a_note(tmp_path):
+def test_absent_suites_are_skipped_with_a_note(tmp_path, monkeypatch):
     from jaxlight.bench import driver
 
-    st = driver.run_suite("fit", "smoke", tmp_path, tmp_path) if not driver._module_exists("fit") else None
-    if st is not None:
-        assert st["status"] == "skipped" and "does not exist" in st["reason"]
+    # every suite's module exists in this tree: take one away to see the note
+    assert driver._module_exists("fit")
+    real = driver._module_exists
+    monkeypatch.setattr(driver, "_module_exists", lambda name: name != "fit" and real(name))
+    st = driver.run_suite("fit", "smoke", tmp_path, tmp_path)
+    assert st["status"] == "skipped" and "does not exist" in st["reason"]
+    assert f"{driver.MODULES['fit']}.py" in st["reason"]
+    monkeypatch.setattr(driver, "_module_exists", real)
     st = driver.run_suite("render", "smoke", tmp_path, tmp_path)
     assert st["status"] == "skipped" and "smoke" in st["reason"]
