@@ -82,6 +82,9 @@ def test_unattenuated_point_light_has_no_attenuation():
     state = lit().with_light(0, enabled=True, position=(1, 2, 3, 1))
     _, text, scopes = compiled(state)
     assert not has_scope(scopes, "attenuation")
+    # VP = P_light - V is normalised per vertex: the count sees that square root (so the
+    # "no sqrt" assertions of the directional light and of lighting off are not vacuous)
+    assert count(text, "sqrt") >= 1
     state_att = state.with_light(0, quadratic_attenuation=0.1)
     _, text_att, scopes_att = compiled(state_att)
     assert has_scope(scopes_att, "attenuation")
