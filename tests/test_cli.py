@@ -53,6 +53,14 @@ def test_x64_computes_in_float64_and_restores_the_setting(tmp_path, scene_file, 
     s = load_scene(scene_file)
     ref = shade_vertices(s.state, s.mesh.positions, s.mesh.normals, modelview=s.camera.modelview).front
     np.testing.assert_allclose(got, ref, atol=1e-5)
+    # computed in float64 and rounded once to float32: within half an ulp of the float64
+    # reference (2^-24 relative); a float32 computation misses that on a third of the entries
+    from jaxlight.reference import reference_shade
+
+    arrays = {"positions": np.asarray(s.mesh.positions, np.float64), "normals": np.asarray(s.mesh.normals, np.float64),
+              "triangles": np.asarray(s.mesh.triangles)}
+    exact = reference_shade({**SCENE, "mesh": arrays})["front"]
+    np.testing.assert_allclose(got, exact, rtol=2.0**-24, atol=1e-12)
 
 
 def _assert_one_line_error(capsys, *fragments):
