@@ -133,7 +133,8 @@ def test_grad_of_shade_vertices_matches_central_differences(x64, name):
         def f(x):
             s = eqx.tree_at(where, scene, x).state
             return jnp.sum(w * jl.shade_vertices(s, m.positions, m.normals, modelview=mv).front)
-    directional_check(f, x0)
+    g = directional_check(f, x0)
+    assert np.any(np.asarray(g) != 0), f"{name}: the colours do not depend on it"
 
 
 def test_traced_light_position_decides_its_kind_per_value(x64):
