@@ -10,7 +10,7 @@ from hypothesis import given, settings, strategies as st
 
 import jax.numpy as jnp
 
-from jaxlight.raster import RasterPlan, plan_rasterize, plan_rasterize_soft, rasterize, rasterize_soft
+from jaxlight.raster import CapacityError, RasterPlan, plan_rasterize, plan_rasterize_soft, rasterize, rasterize_soft
 from jaxlight.raster.binning import make_pairs, plan_from_counts, stable_argsort
 
 from .test_raster import pad_scene, random_scene, ref_rasterize
@@ -53,7 +53,7 @@ def test_overflow_raises_and_names_the_setting():
         ("clip_capacity", RasterPlan(8, good.pair_capacity, 1, good.classes)),
     ]
     for field, plan in small:
-        with pytest.raises(Exception, match=field):
+        with pytest.raises(CapacityError, match=rf"RasterPlan\.{field} is too small"):
             rasterize(clip, tris, W, H, plan=plan).face_id.block_until_ready()
 
 
