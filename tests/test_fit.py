@@ -169,7 +169,11 @@ def test_view_errors():
         fit.View(sc, bad, name="photo")
     mask = np.ones((24, 24), bool)
     mask[3, 4] = False
-    fit.View(sc, bad, mask=mask)  # a NaN outside the mask is fine
+    view = fit.View(sc, bad, mask=mask)  # a NaN outside the mask is fine ...
+    problem = fit.Problem(view, fit.free(sc.state, ["front.diffuse"]))
+    assert problem.num_residuals == 3 * (24 * 24 - 1)  # ... it is left out ...
+    r = np.asarray(jax.jit(problem.residuals)(jnp.asarray(problem.u0), problem.args()))
+    assert np.all(np.isfinite(r)) and np.abs(r).max() > 0  # ... and never reaches the residuals
     with pytest.raises(FitError, match="NaN"):
         fit.View(sc, np.full((24, 24, 3), np.nan))
 
