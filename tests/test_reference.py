@@ -455,6 +455,16 @@ def test_enum_spelling():
                    color_material={"enabled": True, "face": "FRONT_AND_BACK",
                                    "mode": "GL_AMBIENT_AND_DIFFUSE"})
     assert_rgba(front(a), front(b))
+    assert_rgba(front(a), [0.6, 0.3, 0.12, 0.5])  # 0.2 col + col (as in test_color_material_modes)
+    # values other than the defaults, so that a spelling the parser ignored would show:
+    # EMISSION on the back only, the normal facing away (the front is the material's)
+    def scene(face, mode):
+        return make_scene(normals=[(0, 0, -1)], current_color=list(COL), light_model={"two_side": True},
+                          color_material={"enabled": True, "face": face, "mode": mode})
+    for face, mode in (("gl_Back", "emission"), ("Back", "GL_EMISSION"), ("BACK", "EMISSION")):
+        out = reference_shade(scene(face, mode))
+        assert_rgba(out["front"][0], grey(0.04))
+        assert_rgba(out["back"][0], [1.0, 1.0, 0.94, 1.0])  # clamp(col + 0.04 + 0.8)
 
 
 @pytest.mark.parametrize("patch, match", [
