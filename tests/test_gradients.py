@@ -156,9 +156,27 @@ EDGE_CASES = {
 }
 
 
+# Where the float64 reference refuses the input (GL leaves it undefined), jaxlight's documented
+# value (README "Numerics"): VP = normalize(0) = 0 leaves the ambient terms, 0.04 + 0.2 * 0.2;
+# all-zero attenuation is 1/float_min, and the clamped colour saturates.
+DOCUMENTED = {"directional_zero_direction": 0.08, "zero_attenuation_at_vertex": 1.0}
+
+
+def _edge_case_scene(spec, light):
+    """The edge case as a scene dict for the float64 reference."""
+    return {"lighting": True, "normalize": spec.get("normalize", False),
+            "light_model": {"local_viewer": spec.get("local_viewer", False), "two_side": True},
+            "material": {"front": {"specular": [1, 1, 1, 1], "shininess": spec.get("shininess", 5.0)}},
+            "lights": [{"enabled": True, **{k: list(v) if isinstance(v, tuple) else v for k, v in light.items()}}],
+            "mesh": {"positions": [list(spec.get("P", (0.1, 0.2, -1.0)))],
+                     "normals": [list(spec.get("N", (0.0, 0.0, 1.0)))], "triangles": []}}
+
+
 @pytest.mark.parametrize("case", sorted(EDGE_CASES))
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 def test_no_nan_at_edge_cases(case, dtype):
+    from jaxlight.reference import reference_shade
+
     spec = EDGE_CASES[case]
     with jax.enable_x64(dtype == "float64"):
         light = dict(diffuse=(1, 1, 1, 1), specular=(1, 1, 1, 1), ambient=(0.2, 0.2, 0.2, 1))
@@ -185,6 +203,16 @@ def test_no_nan_at_edge_cases(case, dtype):
             assert np.all(np.isfinite(g)), case
         # Forward mode along each parameter, as optimistix builds its Jacobians.
         assert np.all(np.isfinite(jax.jacfwd(loss)(flat, P, N)))
+        # and the value at the singular point is the spec's (the float64 reference), or the
+        # documented one where the reference refuses the input
+        out = _shade_vertices(features, unravel(flat), jnp.eye(4, dtype=dtype), P, N, None)
+        got = np.stack([np.asarray(out.front[0], np.float64), np.asarray(out.back[0], np.float64)])
+    if case in DOCUMENTED:
+        expected = np.tile(np.r_[[DOCUMENTED[case]] * 3, 1.0], (2, 1))
+    else:
+        ref = reference_shade(_edge_case_scene(spec, light))
+        expected = np.stack([ref["front"][0], ref["back"][0]])
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12 if dtype == "float64" else 2e-6, err_msg=case)
 
 
 def one_light_state(clamp=False):
