@@ -96,7 +96,8 @@ e.g. a smooth fit's ``result.u``).
 6. Photographs: :func:`load_target` (``fit.photo``)
 ---------------------------------------------------
 ``fit.load_target(path, width, height, srgb=None, mask=None) -> Target``: EXR (linear), PNG
-(8/16 bit) and JPEG, sRGB decoded when asked, masks from alpha or a separate image.
+(8/16 bit) and JPEG sRGB-decoded (``srgb=None``: by format, the rule of :mod:`jaxlight.io`;
+``True`` / ``False`` to override), masks from alpha or a separate image.
 
 7. Every freed parameter fitted: :func:`solve_all` (``fit.staged``)
 -------------------------------------------------------------------

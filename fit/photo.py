@@ -17,9 +17,10 @@ order of :func:`jaxlight.render`'s framebuffer), and three ``(H, W)`` boolean pl
   65535 in 16) — clipped by the camera, so its true value is unknown (>= 1). Always False
   for EXR and npy (linear floats have no ceiling). :meth:`Target.fit_mask` is ``mask &
   ~saturated``.
-* The transfer curve: ``srgb=None`` decides by format (PNG and JPEG hold sRGB-encoded
-  values and are decoded with :func:`jaxlight.io.srgb_decode`; EXR and npy are linear);
-  ``srgb=True`` / ``False`` overrides that for any format. Alpha is never decoded.
+* The transfer curve: ``srgb=None`` decides by format, the rule of :mod:`jaxlight.io` (PNG
+  and JPEG hold sRGB-encoded values and are decoded with :func:`jaxlight.io.srgb_decode`;
+  EXR and npy are linear); ``srgb=True`` / ``False`` overrides that for any format. Alpha is
+  never decoded.
 
 Every error (missing or unreadable file, a size that is not the viewport's, a bad mask)
 raises :class:`TargetError` (a ``ValueError``) or ``FileNotFoundError`` naming the file.
@@ -39,7 +40,7 @@ __all__ = ["Target", "TargetError", "load_target", "read_mask", "side_by_side", 
 
 TARGET_EXTENSIONS = jio.READ_EXTENSIONS
 # integer formats: sRGB-encoded by convention, and clipped at their largest code
-SRGB_EXTENSIONS = (".png", ".jpg", ".jpeg")
+SRGB_EXTENSIONS = jio.SRGB_EXTENSIONS
 
 
 class TargetError(ValueError):
@@ -134,7 +135,7 @@ def load_target(path, width: int, height: int, srgb: bool | None = None, mask=No
     ext = os.path.splitext(path_s)[1].lower()
     if srgb is not None and not isinstance(srgb, (bool, np.bool_)):
         raise TargetError(f"srgb = {srgb!r} is not allowed; allowed: None (by format), True or False")
-    decode = (ext in SRGB_EXTENSIONS) if srgb is None else bool(srgb)
+    decode = jio.srgb_by_format(path_s, srgb)
 
     raw = _read(path_s, "target", srgb=False)
     _check_shape(raw, path_s, "target", width, height)
@@ -185,11 +186,13 @@ def side_by_side(
     gap: int = 2,
     scale: float | None = None,
 ) -> tuple[Float[np.ndarray, "H W3 4"], float]:
-    """One row of three panels, ready for an 8-bit PNG: target | fit | scale x |target - fit|.
+    """One row of three panels: target | fit | scale x |target - fit|, a linear image like
+    every image in jaxlight (:func:`jaxlight.io.write_image` sRGB-encodes it into a PNG).
 
-    The target and the fit are linear and are sRGB-encoded for display; the difference panel
-    is ``scale * |target - fit|`` on R, G, B (no transfer curve, so its grey levels read as
-    the error times ``scale``), zero outside ``mask``. ``scale`` None makes the largest
+    The target and the fit panels are the linear values clamped to [0, 1] (so the PNG shows
+    them as a viewer shows the photographs); the difference panel is made so that the
+    *encoded* file's grey levels read as the error times ``scale``: ``srgb_decode(scale *
+    |target - fit|)`` on R, G, B, zero outside ``mask``. ``scale`` None makes the largest
     masked difference white (1 when there is none). Panels are separated by ``gap`` white
     columns; alpha is 1. Returns the image ``(H, 3 W + 2 gap, 4)`` and the scale used.
     """
@@ -204,8 +207,8 @@ def side_by_side(
     if scale is None:
         top = float(diff.max(initial=0.0))
         scale = 1.0 / top if top > 0 else 1.0
-    panels = [jio.srgb_encode(np.clip(np.nan_to_num(t), 0, 1)), jio.srgb_encode(np.clip(np.nan_to_num(f), 0, 1)),
-              np.clip(diff * scale, 0, 1)]
+    panels = [np.clip(np.nan_to_num(t), 0, 1), np.clip(np.nan_to_num(f), 0, 1),
+              jio.srgb_decode(np.clip(diff * scale, 0, 1))]
     sep = np.ones((h, gap, 3))
     row = np.concatenate([panels[0], sep, panels[1], sep, panels[2]], axis=1)
     out = np.ones(row.shape[:2] + (4,), np.float32)

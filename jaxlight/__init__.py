@@ -6,6 +6,10 @@ The pieces, each usable alone: :mod:`~jaxlight.state` (the GL state as pytrees),
 :mod:`~jaxlight.raster` (rasterize / interpolate / blend), :mod:`~jaxlight.pipeline` (their
 composition), :mod:`~jaxlight.scene` (scene files). See ``docs/design.md``.
 
+``jaxlight.enable_compilation_cache()`` keeps compiled kernels on disk between sessions
+(:mod:`~jaxlight.cache`; the command line does it by default); ``jaxlight.diagnose(scene)``
+lists what OpenGL renders without a word but probably not as meant (:mod:`~jaxlight.diagnose`).
+
 The names below are imported on first use, so that ``import jaxlight`` (and the command
 line's ``--help``) does not load JAX until something needs it.
 """
@@ -28,6 +32,8 @@ _EXPORTS = {
     "load_scene": "scene", "save_scene": "scene", "scene_from_dict": "scene",
     "SoftSettings": "pipeline", "plan_scene": "pipeline", "rasterize_scene": "pipeline", "render": "pipeline",
     "compiler_options": "xla",
+    "enable_compilation_cache": "cache",
+    "JaxlightWarning": "diagnose", "SceneWarning": "diagnose", "diagnose": "diagnose",
 }
 
 __all__ = ["__version__", *_EXPORTS]
@@ -62,3 +68,5 @@ if TYPE_CHECKING:  # what type checkers and IDEs see
     from .state import MAX_LIGHTS, ColorMaterial, Light, LightingState, LightModel, Material, StateError, validate
     from .vertex import shade_vertices
     from .xla import compiler_options
+    from .cache import enable_compilation_cache
+    from .diagnose import JaxlightWarning, SceneWarning, diagnose

@@ -4,19 +4,40 @@ Arrays are ``(H, W, 4)`` RGBA, row 0 the image's top (the order of every image f
 OpenGL framebuffer read with ``glReadPixels`` has row 0 at the bottom, so a renderer that
 produces GL order flips before writing).
 
-=========  ====================================  ===============================================
-extension  write_image                           read_image
-=========  ====================================  ===============================================
-``.npy``   float32 as given                      float arrays (H,W), (H,W,1|2|3|4)
-``.exr``   float32 RGBA, linear (OpenEXR, ZIP)   R,G,B[,A] or Y[,A]; half/float/uint; A missing -> 1
-``.png``   8-bit RGBA, ``round(clamp(x)*255)``;  grey, grey+alpha, RGB, RGBA, palette; 8 and 16 bit
-           ``bit_depth=16`` for 16-bit RGBA
-``.jpg``   (not written)                         grey, RGB, CMYK (Pillow)
-=========  ====================================  ===============================================
+The one rule for colour in files
+--------------------------------
+Every image array in jaxlight holds **linear** values (what the lighting equation computes
+and what a fit compares). Files hold what their format conventionally holds:
 
-``srgb=True`` encodes linear values with the sRGB curve before writing and decodes after
-reading; it applies to R, G, B and never to alpha. Without it no transfer curve is applied
-(the PNG holds the framebuffer as ``glReadPixels`` into an 8-bit buffer would give it).
+* **PNG and JPEG are sRGB-encoded**: written with :func:`srgb_encode` applied to R, G, B
+  (then quantised), read with :func:`srgb_decode` applied (after scaling the codes to
+  [0, 1]). This is how every image viewer, browser and camera treats them.
+* **EXR and npy are linear**: floats written and read as they are.
+* Alpha is never encoded or decoded.
+
+``srgb=None`` (the default of :func:`write_image` and :func:`read_image`, and of
+:func:`fit.load_target`) follows that rule by the file's extension; ``srgb=True`` applies the
+curve whatever the format, ``srgb=False`` never (``write_image("x.png", img, srgb=False)``
+stores ``round(clamp(x) * 255)``, the framebuffer as ``glReadPixels`` into an 8-bit buffer
+gives it; ``read_image(..., srgb=False)`` returns the file's codes scaled to [0, 1]). The
+command line follows the same rule: ``jaxlight render``, ``demo`` and ``fit`` write PNG
+sRGB-encoded and EXR/npy linear, read PNG/JPEG targets as sRGB and EXR/npy as linear, with
+``--linear`` (no curve) and ``--srgb`` (the curve on any format) to override. For display in
+a notebook (matplotlib's ``imshow`` shows values as they are, i.e. as sRGB), use
+:func:`for_display`.
+
+==============  ======================================  ==========================================
+extension       write_image                             read_image
+==============  ======================================  ==========================================
+``.npy``        float32 as given                        float arrays (H,W), (H,W,1|2|3|4)
+``.exr``        float32 RGBA, linear (OpenEXR, ZIP)     R,G,B[,A] or Y[,A]; half/float/uint;
+                                                        A missing -> 1
+``.png``        sRGB-encoded, then 8-bit RGBA           grey, grey+alpha, RGB, RGBA, palette;
+                ``round(clamp(x)*255)``;                8 and 16 bit; sRGB-decoded
+                ``bit_depth=16`` for 16-bit RGBA
+``.jpg .jpeg``  sRGB-encoded, 8-bit RGB, quality 95     grey, RGB, CMYK (Pillow); sRGB-decoded;
+                (JPEG has no alpha: it is not written)  alpha 1
+==============  ======================================  ==========================================
 
 Writes are atomic: the file is written to a temporary file in the same directory and moved
 into place with ``os.replace``, so a reader sees the old file or the complete new one, and a
@@ -39,12 +60,27 @@ __all__ = [
     "srgb_encode",
     "srgb_decode",
     "quantize",
+    "for_display",
+    "srgb_by_format",
     "WRITE_EXTENSIONS",
     "READ_EXTENSIONS",
+    "SRGB_EXTENSIONS",
 ]
 
-WRITE_EXTENSIONS = (".npy", ".exr", ".png")
+WRITE_EXTENSIONS = (".npy", ".exr", ".png", ".jpg", ".jpeg")
 READ_EXTENSIONS = (".npy", ".exr", ".png", ".jpg", ".jpeg")
+# the formats that hold sRGB-encoded values (the others hold linear ones)
+SRGB_EXTENSIONS = (".png", ".jpg", ".jpeg")
+
+
+def srgb_by_format(path, srgb: bool | None = None) -> bool:
+    """Whether the sRGB curve applies to the file ``path``: ``srgb`` when it is True or
+    False, else by the extension (PNG and JPEG yes, EXR and npy no)."""
+    if srgb is not None:
+        if not isinstance(srgb, (bool, np.bool_)):
+            raise ValueError(f"srgb = {srgb!r} is not allowed; allowed: None (by format), True or False")
+        return bool(srgb)
+    return os.path.splitext(os.fspath(path))[1].lower() in SRGB_EXTENSIONS
 
 
 # --------------------------------------------------------------------------------------
@@ -144,14 +180,17 @@ def _png16_bytes(q: np.ndarray) -> bytes:
     )
 
 
-def write_image(path, image, srgb: bool = False, *, bit_depth: int = 8) -> None:
-    """Write an ``(H, W, 4)`` float image, row 0 at the top, chosen by the extension.
+def write_image(path, image, srgb: bool | None = None, *, bit_depth: int = 8) -> None:
+    """Write a linear ``(H, W, 4)`` float image, row 0 at the top, chosen by the extension.
 
     * ``.npy``: float32; ``.exr``: float32 RGBA through OpenEXR (ZIP compression), linear.
-    * ``.png``: RGBA quantised by :func:`quantize` (``round(clamp(x, 0, 1) * 255)``), or to
-      16 bits with ``bit_depth=16``.
-    * ``srgb=True``: encode R, G, B with :func:`srgb_encode` first (alpha untouched). Meant for
-      PNG; EXR and npy are conventionally linear, but the choice is the caller's.
+    * ``.png``: sRGB-encoded, then RGBA quantised by :func:`quantize` (``round(clamp(x, 0, 1)
+      * 255)``), or to 16 bits with ``bit_depth=16``.
+    * ``.jpg`` / ``.jpeg``: sRGB-encoded, quantised to 8 bits, RGB (JPEG has no alpha),
+      quality 95.
+    * ``srgb``: None follows the rule of the module docstring (PNG/JPEG encoded, EXR/npy
+      linear); True encodes R, G, B with :func:`srgb_encode` whatever the format, False never
+      (alpha is never encoded).
 
     Raises ``ValueError`` (before anything touches the disk) for an unknown extension, a wrong
     shape or an image with NaN; an OSError for an unwritable place. The file appears atomically:
@@ -180,10 +219,18 @@ def write_image(path, image, srgb: bool = False, *, bit_depth: int = 8) -> None:
             f"image for {path!r}: {int(nan.sum())} NaN value(s), the first at [row, col, channel] "
             f"= {list(where)}; nothing written"
         )
-    if srgb:
+    if srgb_by_format(path, srgb):
         img = _encode_rgb(img)
 
-    if ext == ".png":
+    if ext in (".jpg", ".jpeg"):
+        q = quantize(img, 8)[..., :3]
+
+        def dump(f):
+            from PIL import Image
+
+            Image.fromarray(np.ascontiguousarray(q)).save(f, format="JPEG", quality=95)
+
+    elif ext == ".png":
         q = quantize(img, bit_depth)
 
         def dump(f):
@@ -374,16 +421,18 @@ def existing_file(path, kind: str, extensions) -> tuple[str, str]:
     return path, ext
 
 
-def read_image(path, srgb: bool = False) -> np.ndarray:
-    """Read an image as ``(H, W, 4)`` float32, row 0 at the top.
+def read_image(path, srgb: bool | None = None) -> np.ndarray:
+    """Read an image as linear ``(H, W, 4)`` float32, row 0 at the top.
 
-    PNG and JPEG values are scaled to [0, 1] (8-bit by 255, 16-bit by 65535); grey is copied
-    to R, G and B, and a missing alpha is 1. EXR channels R, G, B[, A] (or Y[, A]) of any pixel
-    type; npy float arrays of shape (H, W) or (H, W, 1|2|3|4). ``srgb=True`` applies
-    :func:`srgb_decode` to R, G, B (not to alpha), turning sRGB-encoded files into linear
-    values. Raises ``FileNotFoundError`` for a missing file and ``ValueError`` naming the file
-    for an unsupported extension or content.
+    PNG and JPEG values are scaled to [0, 1] (8-bit by 255, 16-bit by 65535) and, by the rule
+    of the module docstring (``srgb=None``), decoded with :func:`srgb_decode` (R, G, B, not
+    alpha); grey is copied to R, G and B, and a missing alpha is 1. EXR channels R, G, B[, A]
+    (or Y[, A]) of any pixel type and npy float arrays of shape (H, W) or (H, W, 1|2|3|4) are
+    linear and returned as they are. ``srgb=True`` decodes any format, ``srgb=False`` none
+    (a PNG's codes / 255). Raises ``FileNotFoundError`` for a missing file and ``ValueError``
+    naming the file for an unsupported extension or content.
     """
+    decode = srgb_by_format(path, srgb)
     path, ext = existing_file(path, "image", READ_EXTENSIONS)
     try:
         if ext == ".npy":
@@ -404,4 +453,16 @@ def read_image(path, srgb: bool = False) -> np.ndarray:
     except Exception as e:  # OpenEXR raises RuntimeError, Pillow UnidentifiedImageError, ...
         raise ValueError(f"image file {path!r}: cannot be read: {e}") from e
     img = _to_rgba(a, path)
-    return _decode_rgb(img) if srgb else img
+    return _decode_rgb(img) if decode else img
+
+
+def for_display(image) -> np.ndarray:
+    """A linear image ready to be shown as it is (matplotlib's ``imshow``, a notebook):
+    R, G, B clamped to [0, 1] and sRGB-encoded, alpha clamped; float32, same shape
+    ``(H, W, 3|4)``."""
+    img = np.clip(np.asarray(image, dtype=np.float32), 0.0, 1.0)
+    if img.ndim != 3 or img.shape[2] not in (3, 4):
+        raise ValueError(f"for_display: image shape {img.shape}; allowed: (H, W, 3) or (H, W, 4)")
+    out = img.copy()
+    out[..., :3] = srgb_encode(img[..., :3])
+    return out

@@ -10,25 +10,45 @@ from .shared import CommandError, add_soft_options, check_folder, info, soft_set
 
 
 def add(sub) -> None:
-    p = sub.add_parser("render", help="render a scene to an image (.npy, .exr, .png)",
-                       description="Render the scene's framebuffer (H x W x 4, top row first): .npy and .exr "
-                       "float32 linear, .png quantised to 8 bits as glReadPixels gives it.")
+    p = sub.add_parser("render", help="render a scene to an image (.png, .jpg, .exr, .npy)",
+                       description="Render the scene's framebuffer (H x W x 4, top row first): .png and .jpg "
+                       "sRGB-encoded and quantised to 8 bits, .exr and .npy float32 linear (--linear / --srgb "
+                       "override the curve). Prints one warning line for a scene OpenGL renders without a word "
+                       "but probably not as meant (lights while lighting is off, a light that lights nothing, a "
+                       "camera that sees nothing).")
     p.add_argument("scene", metavar="SCENE.json")
-    p.add_argument("-o", "--output", metavar="IMAGE", required=True, help="IMAGE.npy, IMAGE.exr or IMAGE.png")
+    p.add_argument("-o", "--output", metavar="IMAGE", required=True,
+                   help="IMAGE.png, IMAGE.jpg, IMAGE.exr or IMAGE.npy")
     p.add_argument("--mode", choices=("hard", "soft"), default="hard", help="hard: OpenGL's rasterization; soft: SoftRas")
     p.add_argument("--shading", choices=("per_vertex", "per_fragment"), default=None,
                    help="per_vertex: OpenGL's Gouraud shading; per_fragment: the same equation per pixel "
                    "(default: the scene file's \"shading\", else per_vertex)")
-    p.add_argument("--srgb", action="store_true", help="encode the PNG's linear values to sRGB")
+    add_curve_options(p)
+    p.add_argument("--timing", action="store_true",
+                   help="after the first frame, time a second one (rasterize, then shade and blend)")
     add_soft_options(p)
     p.set_defaults(func=run)
 
 
-def render_to(scene, output: str, mode: str, soft, srgb: bool, shading: str | None = None) -> str:
-    """Render ``scene`` to ``output`` atomically; return the timing line."""
+def add_curve_options(p) -> None:
+    """``--srgb`` / ``--linear``: the transfer curve of the written image (default by format)."""
+    curve = p.add_mutually_exclusive_group()
+    curve.add_argument("--srgb", dest="srgb", action="store_const", const=True, default=None,
+                       help="sRGB-encode the image whatever the format (default: .png and .jpg only)")
+    curve.add_argument("--linear", "--no-srgb", dest="srgb", action="store_const", const=False,
+                       help="write linear values, even into a .png (its codes are then round(255 x), as "
+                       "glReadPixels into an 8-bit buffer gives them)")
+
+
+def render_to(scene, output: str, mode: str, soft, srgb: bool | None, shading: str | None = None,
+              timing: bool = False) -> str:
+    """Render ``scene`` once to ``output`` atomically (the sRGB curve by format unless
+    ``srgb`` says), warning first where :mod:`jaxlight.diagnose` finds the scene odd; return
+    the timing line."""
     import jax
     import numpy as np
 
+    from ..diagnose import coverage_message, warn_scene
     from ..io import WRITE_EXTENSIONS, write_image
     from ..pipeline import rasterize_scene, render
 
@@ -36,19 +56,33 @@ def render_to(scene, output: str, mode: str, soft, srgb: bool, shading: str | No
     if ext not in WRITE_EXTENSIONS:
         raise CommandError(f"{output}: unknown image extension {ext!r}; allowed: {', '.join(WRITE_EXTENSIONS)}")
     check_folder(output)
+    told = warn_scene(scene)
     t0 = time.perf_counter()
-    image = jax.block_until_ready(render(scene, mode, soft, shading=shading))
-    t1 = time.perf_counter()
     fragments = jax.block_until_ready(rasterize_scene(scene, mode, soft, compact=True))
-    t2 = time.perf_counter()
     image = jax.block_until_ready(render(scene, mode, soft, fragments=fragments, shading=shading))
-    t3 = time.perf_counter()
+    t1 = time.perf_counter()
+    if not any(line.startswith("the camera sees nothing") for line in told):
+        blind = coverage_message(fragments)
+        if blind:
+            import warnings
+
+            from ..diagnose import SceneWarning
+
+            warnings.warn(blind, SceneWarning, stacklevel=2)
     write_image(output, np.asarray(image, np.float32), srgb=srgb)
     cam = scene.camera
     shading = (shading or scene.settings.shading).lower()
-    return (f"{len(scene.mesh.triangles)} triangles at {cam.width}x{cam.height}, {mode} mode, {shading} shading: "
-            f"first frame (compile + run) {t1 - t0:.2f} s; then rasterize {1e3 * (t2 - t1):.1f} ms "
-            f"+ shade and blend {1e3 * (t3 - t2):.1f} ms = {1e3 * (t3 - t1):.1f} ms per frame")
+    line = (f"{len(scene.mesh.triangles)} triangles at {cam.width}x{cam.height}, {mode} mode, {shading} shading: "
+            f"first frame (compile + run) {t1 - t0:.2f} s")
+    if timing:
+        t1 = time.perf_counter()
+        fragments = jax.block_until_ready(rasterize_scene(scene, mode, soft, compact=True))
+        t2 = time.perf_counter()
+        jax.block_until_ready(render(scene, mode, soft, fragments=fragments, shading=shading))
+        t3 = time.perf_counter()
+        line += (f"; then rasterize {1e3 * (t2 - t1):.1f} ms + shade and blend {1e3 * (t3 - t2):.1f} ms "
+                 f"= {1e3 * (t3 - t1):.1f} ms per frame")
+    return line
 
 
 def run(args) -> int:
@@ -59,6 +93,6 @@ def run(args) -> int:
         scene = load_scene(args.scene)
     except SceneError as e:
         raise CommandError(f"{args.scene}: {e}") from None
-    line = render_to(scene, args.output, args.mode, soft, args.srgb, args.shading)
+    line = render_to(scene, args.output, args.mode, soft, args.srgb, args.shading, args.timing)
     info(f"render: wrote {args.output}: {line}")
     return 0

@@ -4,9 +4,11 @@ writing and the soft rasterizer's options. Nothing heavy is imported at module l
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import sys
+import warnings
 
 PROG = "jaxlight"
 
@@ -30,6 +32,27 @@ def error(message: str) -> int:
 
 def info(message: str) -> None:
     print(f"{PROG}: {message}", file=sys.stderr)
+
+
+@contextlib.contextmanager
+def warnings_as_lines():
+    """Show jaxlight's own warnings (:class:`jaxlight.diagnose.JaxlightWarning`) as one line
+    each on stderr, ``jaxlight: warning: <message>``, every time; other warnings as Python
+    shows them."""
+    from ..diagnose import JaxlightWarning
+
+    shown = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, JaxlightWarning):
+            print(f"{PROG}: warning: {' '.join(str(message).split())}", file=sys.stderr)
+        else:
+            shown(message, category, filename, lineno, file, line)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", JaxlightWarning)
+        warnings.showwarning = show
+        yield
 
 
 def check_folder(path: str) -> None:
