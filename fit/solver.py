@@ -29,6 +29,7 @@ import lineax as lx
 import numpy as np
 import optimistix as optx
 
+from .errors import FitError
 from .problem import Problem
 from .result import Result, standard_errors
 
@@ -167,7 +168,12 @@ def make_solver(name: str, rtol: float, atol: float, linear_solver: str, p: int,
         return optx.Dogleg(rtol, atol, linear_solver=ls), True
     if name == "bfgs":
         return optx.BFGS(rtol, atol), False
-    import optax
+    try:
+        import optax
+    except ImportError:
+        raise FitError("solver 'adam' needs optax, which is not installed; install it with "
+                       "pip install 'jaxlight[adam]' (or pip install optax), or use another solver "
+                       "(lm, gn, dogleg, bfgs)") from None
 
     return optx.OptaxMinimiser(optax.adam(learning_rate), rtol, atol), False
 

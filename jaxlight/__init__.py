@@ -8,7 +8,7 @@ composition), :mod:`~jaxlight.scene` (scene files). See ``docs/design.md``.
 
 ``jaxlight.enable_compilation_cache()`` keeps compiled kernels on disk between sessions
 (:mod:`~jaxlight.cache`; the command line does it by default); ``jaxlight.diagnose(scene)``
-lists what OpenGL renders without a word but probably not as meant (:mod:`~jaxlight.diagnose`).
+lists what OpenGL renders without a word but probably not as meant (:mod:`~jaxlight.diagnostics`).
 
 The names below are imported on first use, so that ``import jaxlight`` (and the command
 line's ``--help``) does not load JAX until something needs it.
@@ -33,7 +33,7 @@ _EXPORTS = {
     "SoftSettings": "pipeline", "plan_scene": "pipeline", "rasterize_scene": "pipeline", "render": "pipeline",
     "compiler_options": "xla",
     "enable_compilation_cache": "cache",
-    "JaxlightWarning": "diagnose", "SceneWarning": "diagnose", "diagnose": "diagnose",
+    "JaxlightWarning": "diagnostics", "SceneWarning": "diagnostics", "diagnose": "diagnostics",
 }
 
 __all__ = ["__version__", *_EXPORTS]
@@ -69,4 +69,4 @@ if TYPE_CHECKING:  # what type checkers and IDEs see
     from .vertex import shade_vertices
     from .xla import compiler_options
     from .cache import enable_compilation_cache
-    from .diagnose import JaxlightWarning, SceneWarning, diagnose
+    from .diagnostics import JaxlightWarning, SceneWarning, diagnose

@@ -111,14 +111,25 @@ def test_render_writes_the_image_render_computes(tmp_path, scene_file, capsys):
     for ext in ("npy", "exr", "png"):
         out = tmp_path / f"image.{ext}"
         assert main(["render", str(path), "-o", str(out)]) == 0
-        assert "per frame" in capsys.readouterr().err
+        err = capsys.readouterr().err
+        assert "first frame (compile + run)" in err and "per frame" not in err  # one frame
         image = read_image(out)
         assert image.shape == (16, 24, 4)
     expected = np.asarray(render(load_scene(path)))
     np.testing.assert_array_equal(np.load(tmp_path / "image.npy"), expected)
+    np.testing.assert_array_equal(read_image(tmp_path / "image.exr"), expected)  # EXR: linear
     assert np.any(expected[..., :3] > 0.1)  # the sphere is there
-    png = read_image(tmp_path / "image.png")
-    np.testing.assert_allclose(png, np.round(np.clip(expected, 0, 1) * 255) / 255, atol=1e-6)
+    # PNG: sRGB-encoded (the codes), alpha as it is
+    codes = read_image(tmp_path / "image.png", srgb=False)
+    c = np.clip(expected.astype(np.float64), 0, 1)
+    srgb = np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
+    np.testing.assert_allclose(codes[..., :3], np.round(srgb[..., :3] * 255) / 255, atol=1e-6)
+    np.testing.assert_allclose(codes[..., 3], np.round(c[..., 3] * 255) / 255, atol=1e-6)
+    # --linear: the framebuffer's codes as glReadPixels gives them; --timing: a second frame
+    assert main(["render", str(path), "-o", str(tmp_path / "lin.png"), "--linear", "--timing"]) == 0
+    assert "per frame" in capsys.readouterr().err
+    lin = read_image(tmp_path / "lin.png", srgb=False)
+    np.testing.assert_allclose(lin, np.round(c * 255) / 255, atol=1e-6)
 
 
 def test_render_bad_extension_and_soft_options_fail_cleanly(tmp_path, scene_file, capsys):

@@ -75,7 +75,7 @@ def test_fit_exr_writes_the_fitted_scene_and_a_side_by_side(tmp_path, files, cap
     np.testing.assert_array_equal(fitted.state.front.specular, start.state.front.specular)
     np.testing.assert_array_equal(fitted.mesh.triangles, start.mesh.triangles)
     # side by side: target | fit | |difference| scaled, sRGB-encoded target panel as the file shows it
-    s = jio.read_image(side)
+    s = jio.read_image(side, srgb=False)  # the file's codes
     assert s.shape == (H, 3 * W + 4, 4)
     np.testing.assert_allclose(s[:, :W, :3], jio.quantize(jio.srgb_encode(np.clip(img[..., :3], 0, 1)))
                                / 255.0, atol=1e-6)
@@ -107,7 +107,7 @@ def test_fit_two_views_png_srgb_with_mask_bounds_init(tmp_path, files, capsys):
     view1 = load_scene(tmp_path / "f.view1.json")
     np.testing.assert_array_equal(view1.state.front.diffuse, load_scene(out).state.front.diffuse)
     np.testing.assert_array_equal(view1.state.lights[0].position, load_scene(d / "scene2.json").state.lights[0].position)
-    s = jio.read_image(side)
+    s = jio.read_image(side, srgb=False)
     assert s.shape == (2 * H + 2, 3 * W + 4, 4)  # one row per target
     # outside the mask the difference panel is black
     assert np.all(s[:H, 2 * W + 4 :, :3][:4] == 0)

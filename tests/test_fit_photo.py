@@ -235,9 +235,11 @@ def test_side_by_side_panels():
     img, scale = side_by_side(t, f, mask)
     assert img.shape == (H, 3 * W + 4, 4) and img.dtype == np.float32
     assert scale == pytest.approx(1 / 0.2, rel=1e-5)
-    np.testing.assert_allclose(img[..., :W, :3], srgb64(t[..., :3]), atol=1e-6)
-    np.testing.assert_allclose(img[..., W + 2 : 2 * W + 2, :3], srgb64(np.clip(f[..., :3], 0, 1)), atol=1e-6)
-    diff = img[..., 2 * W + 4 :, :3]
+    # linear panels, like every image: the PNG writer encodes them (jaxlight.io's rule)
+    np.testing.assert_allclose(img[..., :W, :3], t[..., :3], atol=1e-7)
+    np.testing.assert_allclose(img[..., W + 2 : 2 * W + 2, :3], np.clip(f[..., :3], 0, 1), atol=1e-7)
+    # the difference panel reads as scale x |error| once encoded
+    diff = srgb64(img[..., 2 * W + 4 :, :3])
     assert diff[2, 3, 1] == pytest.approx(1.0) and diff[5, 5, 0] == pytest.approx(0.25, rel=1e-4)
     assert diff[0, 0].max() == 0 and np.count_nonzero(diff) == 2
     assert np.all(img[:, W : W + 2] == 1) and np.all(img[..., 3] == 1)

@@ -115,13 +115,13 @@ def test_png_8bit_is_glreadpixels_quantisation(tmp_path):
     img[..., 1] = 0.25
     img[..., 3] = 1.0
     path = tmp_path / "q.png"
-    jio.write_image(path, img)
+    jio.write_image(path, img, srgb=False)  # the codes as glReadPixels gives them
     raw = np.asarray(Image.open(path))
     assert raw.dtype == np.uint8 and raw.shape == (1, 262, 4)
     np.testing.assert_array_equal(raw[0, :256, 0], np.arange(256))
     np.testing.assert_array_equal(raw[0, 256:, 0], [0, 255, 255, 0, 128, 2])
     assert np.all(raw[..., 1] == 64)  # 63.75 -> 64
-    back = jio.read_image(path)
+    back = jio.read_image(path, srgb=False)
     np.testing.assert_array_equal(back, raw.astype(np.float32) / 255)
 
 
@@ -129,9 +129,9 @@ def test_png_round_trip_and_row_order(tmp_path):
     img = np.clip(_image(h=5, w=4), 0, 1)
     img[0] = [1.0, 0.0, 0.0, 1.0]  # top row red
     path = tmp_path / "rt.png"
-    jio.write_image(path, img)
+    jio.write_image(path, img, srgb=False)
     assert Image.open(path).getpixel((0, 0)) == (255, 0, 0, 255)  # PIL (x=0, y=0) is top-left
-    np.testing.assert_allclose(jio.read_image(path), img, atol=0.5 / 255 + 1e-7)
+    np.testing.assert_allclose(jio.read_image(path, srgb=False), img, atol=0.5 / 255 + 1e-7)
 
 
 def test_png_srgb_encodes_colour_not_alpha(tmp_path):
@@ -148,9 +148,9 @@ def test_png_srgb_encodes_colour_not_alpha(tmp_path):
 def test_png_16bit_round_trip(tmp_path):
     img = np.clip(_image(h=7, w=5, seed=3), 0, 1)
     path = tmp_path / "deep.png"
-    jio.write_image(path, img, bit_depth=16)
+    jio.write_image(path, img, srgb=False, bit_depth=16)
     q = np.rint(np.clip(img, 0, 1) * np.float32(65535)).astype(np.uint16)
-    np.testing.assert_array_equal(jio.read_image(path), q.astype(np.float32) / 65535)
+    np.testing.assert_array_equal(jio.read_image(path, srgb=False), q.astype(np.float32) / 65535)
     with Image.open(path) as im:  # a valid PNG for other readers too
         assert im.size == (5, 7)
 
@@ -195,7 +195,7 @@ def test_png_16bit_every_filter_and_colour_type(tmp_path, ctype, channels):
     a[3] = a[2]  # smooth rows so that Up / Paeth see equal neighbours
     path = tmp_path / "f.png"
     path.write_bytes(_png16(a, ctype, filters=[0, 1, 2, 3, 4, 4, 3]))
-    back = jio.read_image(path)
+    back = jio.read_image(path, srgb=False)
     expect = jio._to_rgba(a.astype(np.float32) / 65535, "")
     np.testing.assert_array_equal(back, expect)
 
@@ -203,38 +203,38 @@ def test_png_16bit_every_filter_and_colour_type(tmp_path, ctype, channels):
 def test_png_16bit_grey_from_pillow_and_8bit_modes(tmp_path):
     g16 = (np.arange(20, dtype=np.uint16).reshape(4, 5) * 3000).astype(np.uint16)
     Image.fromarray(g16).save(tmp_path / "g16.png")
-    back = jio.read_image(tmp_path / "g16.png")
+    back = jio.read_image(tmp_path / "g16.png", srgb=False)
     np.testing.assert_array_equal(back[..., 0], g16 / np.float32(65535))
     np.testing.assert_array_equal(back[..., 3], 1.0)
 
     rgb = np.random.default_rng(1).integers(0, 256, (4, 5, 3)).astype(np.uint8)
     Image.fromarray(rgb).save(tmp_path / "rgb.png")
-    back = jio.read_image(tmp_path / "rgb.png")
+    back = jio.read_image(tmp_path / "rgb.png", srgb=False)
     np.testing.assert_array_equal(back[..., :3], rgb / np.float32(255))
     np.testing.assert_array_equal(back[..., 3], 1.0)
 
     la = np.random.default_rng(2).integers(0, 256, (4, 5, 2)).astype(np.uint8)
     Image.fromarray(la, "LA").save(tmp_path / "la.png")
-    back = jio.read_image(tmp_path / "la.png")
+    back = jio.read_image(tmp_path / "la.png", srgb=False)
     for c in range(3):
         np.testing.assert_array_equal(back[..., c], la[..., 0] / np.float32(255))
     np.testing.assert_array_equal(back[..., 3], la[..., 1] / np.float32(255))
 
     pal = Image.fromarray(rgb).convert("P")
     pal.save(tmp_path / "pal.png")
-    np.testing.assert_array_equal(jio.read_image(tmp_path / "pal.png"), np.asarray(pal.convert("RGBA")) / np.float32(255))
+    np.testing.assert_array_equal(jio.read_image(tmp_path / "pal.png", srgb=False), np.asarray(pal.convert("RGBA")) / np.float32(255))
 
 
 def test_jpeg_read_approximately(tmp_path):
     y, x = np.mgrid[0:32, 0:48]
     rgb = np.stack([x / 47, y / 31, np.full_like(x, 0.5, dtype=float)], -1)
     Image.fromarray((rgb * 255).round().astype(np.uint8)).save(tmp_path / "p.jpg", quality=95)
-    back = jio.read_image(tmp_path / "p.jpg")
+    back = jio.read_image(tmp_path / "p.jpg", srgb=False)
     assert back.shape == (32, 48, 4) and back.dtype == np.float32
     assert np.abs(back[..., :3] - rgb).max() < 0.04
     np.testing.assert_array_equal(back[..., 3], 1.0)
     Image.fromarray((rgb[..., 0] * 255).astype(np.uint8)).save(tmp_path / "g.jpeg")
-    grey = jio.read_image(tmp_path / "g.jpeg")
+    grey = jio.read_image(tmp_path / "g.jpeg", srgb=False)
     np.testing.assert_array_equal(grey[..., 0], grey[..., 2])
     np.testing.assert_array_equal(grey[..., 1], grey[..., 0])
     # the grey codes themselves (floor of x * 255), to JPEG's loss as above; alpha opaque
@@ -317,3 +317,64 @@ def test_read_errors_name_the_file(tmp_path):
     (tmp_path / "bad.png").write_bytes(b"not a png")
     with pytest.raises(ValueError, match="bad.png"):
         jio.read_image(tmp_path / "bad.png")
+
+
+# ---------------------------------------------------------------------------------------------
+# the one rule: PNG / JPEG sRGB-encoded, EXR / npy linear, by the extension unless srgb= says
+
+
+def test_png_is_srgb_encoded_and_decoded_by_default(tmp_path):
+    levels = np.array([0.0, 0.001, 0.0031308, 0.05, 0.2, 0.5, 0.8, 1.0])
+    img = np.ones((1, len(levels), 4), np.float32)
+    img[0, :, :3] = levels[:, None]
+    img[0, :, 3] = 0.5
+    jio.write_image(tmp_path / "d.png", img)  # srgb=None: by format
+    raw = np.asarray(Image.open(tmp_path / "d.png"))
+    # the codes of the IEC 61966-2-1 curve, computed here in float64
+    encoded = np.where(levels <= 0.0031308, 12.92 * levels, 1.055 * levels ** (1 / 2.4) - 0.055)
+    np.testing.assert_array_equal(raw[0, :, 0], np.rint(encoded * 255))
+    assert np.all(raw[..., 3] == 128)  # alpha is never encoded
+    back = jio.read_image(tmp_path / "d.png")  # decoded by default
+    codes = raw[0, :, 0] / 255.0
+    decoded = np.where(codes <= 0.04045, codes / 12.92, ((codes + 0.055) / 1.055) ** 2.4)
+    np.testing.assert_allclose(back[0, :, 0], decoded, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(back[0, :, 3], 128 / 255)
+    np.testing.assert_allclose(back[0, :, 0], levels, atol=0.005)  # linear again, to 8-bit precision
+
+
+def test_exr_and_npy_stay_linear_by_default_and_srgb_true_forces_the_curve(tmp_path):
+    img = np.full((2, 3, 4), 0.5, np.float32)
+    for ext in ("exr", "npy"):
+        jio.write_image(tmp_path / f"a.{ext}", img)
+        np.testing.assert_array_equal(jio.read_image(tmp_path / f"a.{ext}"), img)
+        jio.write_image(tmp_path / f"e.{ext}", img, srgb=True)
+        np.testing.assert_allclose(jio.read_image(tmp_path / f"e.{ext}", srgb=False)[..., :3], 0.7353569830524495,
+                                   rtol=1e-6)
+        np.testing.assert_allclose(jio.read_image(tmp_path / f"e.{ext}", srgb=True), img, rtol=1e-6)
+    assert jio.srgb_by_format("x.PNG") and jio.srgb_by_format("x.jpeg") and not jio.srgb_by_format("x.exr")
+    assert jio.srgb_by_format("x.exr", True) and not jio.srgb_by_format("x.png", False)
+    with pytest.raises(ValueError, match="srgb = 'yes' is not allowed"):
+        jio.write_image(tmp_path / "y.png", img, srgb="yes")
+
+
+def test_jpeg_is_written_srgb_encoded_without_alpha(tmp_path):
+    img = np.zeros((8, 8, 4), np.float32)
+    img[..., :3] = 0.2
+    img[..., 3] = 0.3
+    jio.write_image(tmp_path / "j.jpg", img)
+    with Image.open(tmp_path / "j.jpg") as im:
+        assert im.format == "JPEG" and im.mode == "RGB"
+        raw = np.asarray(im)
+    code = 1.055 * 0.2 ** (1 / 2.4) - 0.055  # 0.4845: the flat colour's sRGB code
+    assert np.abs(raw.astype(float) / 255 - code).max() <= 2 / 255
+    back = jio.read_image(tmp_path / "j.jpg")
+    np.testing.assert_allclose(back[..., :3], 0.2, atol=0.01)
+    np.testing.assert_array_equal(back[..., 3], 1.0)
+
+
+def test_for_display_encodes_and_clamps():
+    img = np.array([[[0.5, -1.0, 2.0, 0.5]]], np.float32)
+    shown = jio.for_display(img)
+    np.testing.assert_allclose(shown, [[[0.7353569830524495, 0.0, 1.0, 0.5]]], rtol=1e-6)
+    with pytest.raises(ValueError, match="for_display"):
+        jio.for_display(np.zeros((2, 2)))

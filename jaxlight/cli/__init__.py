@@ -6,7 +6,7 @@ the heavy parts of jaxlight only then (so that ``--help`` and usage errors stay 
 Errors the user can fix (a bad scene, a missing file, a bad option) print one line
 ``jaxlight: error: <message>`` on stderr and exit with status 2, without a traceback and
 without writing any output file. Set the environment variable ``JAXLIGHT_TRACEBACK=1`` to
-get the traceback instead. Warnings (:mod:`jaxlight.diagnose`: a scene that renders as OpenGL
+get the traceback instead. Warnings (:mod:`jaxlight.diagnostics`: a scene that renders as OpenGL
 does but probably not as meant) print one line each, ``jaxlight: warning: <message>``.
 
 The commands that compile keep their compiled kernels between runs in JAX's persistent

@@ -43,12 +43,12 @@ def add_curve_options(p) -> None:
 def render_to(scene, output: str, mode: str, soft, srgb: bool | None, shading: str | None = None,
               timing: bool = False) -> str:
     """Render ``scene`` once to ``output`` atomically (the sRGB curve by format unless
-    ``srgb`` says), warning first where :mod:`jaxlight.diagnose` finds the scene odd; return
+    ``srgb`` says), warning first where :mod:`jaxlight.diagnostics` finds the scene odd; return
     the timing line."""
     import jax
     import numpy as np
 
-    from ..diagnose import coverage_message, warn_scene
+    from ..diagnostics import coverage_message, warn_scene
     from ..io import WRITE_EXTENSIONS, write_image
     from ..pipeline import rasterize_scene, render
 
@@ -66,7 +66,7 @@ def render_to(scene, output: str, mode: str, soft, srgb: bool | None, shading: s
         if blind:
             import warnings
 
-            from ..diagnose import SceneWarning
+            from ..diagnostics import SceneWarning
 
             warnings.warn(blind, SceneWarning, stacklevel=2)
     write_image(output, np.asarray(image, np.float32), srgb=srgb)

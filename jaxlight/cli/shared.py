@@ -36,10 +36,10 @@ def info(message: str) -> None:
 
 @contextlib.contextmanager
 def warnings_as_lines():
-    """Show jaxlight's own warnings (:class:`jaxlight.diagnose.JaxlightWarning`) as one line
+    """Show jaxlight's own warnings (:class:`jaxlight.diagnostics.JaxlightWarning`) as one line
     each on stderr, ``jaxlight: warning: <message>``, every time; other warnings as Python
     shows them."""
-    from ..diagnose import JaxlightWarning
+    from ..diagnostics import JaxlightWarning
 
     shown = warnings.showwarning
 

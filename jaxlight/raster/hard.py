@@ -27,6 +27,7 @@ from ._common import (
 from .binning import (gather_classes, make_pairs, plan_from_counts, tile_counts, tile_grid, tile_ranges,
                       worst_case_plan)
 from .fragments import Fragments, RasterPlan
+from .host_plan import count_tiles as count_tiles_on_host
 from .setup import N_SUB, clip_masks, depth_plane, edge_setup, edge_thresholds, hard_primitives
 
 CULL_MODES = ("FRONT", "BACK", "FRONT_AND_BACK")
@@ -99,6 +100,12 @@ def plan_rasterize(
     clip = jnp.asarray(clip, jnp.float32)
     triangles = jnp.asarray(triangles, jnp.int32)
     _check_inputs(clip, triangles, width, height)
+    # without faces to clip, the counts are bounded on the host: no counting program to compile
+    host = count_tiles_on_host(clip, triangles, width, height, tile_size, cull_front=cull in ("FRONT", "FRONT_AND_BACK"),
+                               cull_back=cull in ("BACK", "FRONT_AND_BACK"), ccw_front=front_face == "CCW")
+    if host is not None:
+        counts, total = host
+        return plan_from_counts(counts, total, 0, tile_size, min_faces_per_tile=min_faces_per_tile, margin=margin)
     n_clip = int(_count_clipped(clip, triangles))
     ccap = 0 if n_clip == 0 else 1 << max(0, int(np.ceil(n_clip * margin)) - 1).bit_length()
     flags = face_flags(cull, front_face)

@@ -42,6 +42,7 @@ import numpy as np
 
 from .. import transform
 from ..mesh import Mesh, load_mesh, primitive_from_spec
+from .source import source_of
 from ..state import (
     COLOR_CONTROLS,
     COLOR_MATERIAL_MODES,
@@ -367,9 +368,11 @@ def scene_from_dict(data: dict, base_dir: str | os.PathLike | None = None) -> Sc
         if key in d:
             settings[key] = _boolean(d[key], key)
 
+    mesh = _mesh(d["mesh"], base_dir)
     return Scene(
         state=state,
-        mesh=_mesh(d["mesh"], base_dir),
+        mesh=mesh,
+        mesh_source=source_of(d["mesh"], base_dir, mesh),
         camera=Camera(modelview=modelview, projection=projection, width=width, height=height),
         settings=RenderSettings(**settings),
         light_modelview=light_modelview,

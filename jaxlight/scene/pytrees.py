@@ -12,6 +12,7 @@ from jaxtyping import Array, Float
 
 from ..mesh import Mesh
 from ..state import FACES, LightingState, StateError, _bool, enum
+from .source import MeshSource
 
 CULL_MODES = FACES
 FRONT_FACES = ("CCW", "CW")
@@ -84,7 +85,10 @@ class Scene(eqx.Module):
 
     ``light_modelview`` (float64 numpy 4x4) is the matrix the file's lights were given under;
     the state already holds them in eye space, and it is kept only so that
-    :func:`save_scene` can write the lights back in the file's frame.
+    :func:`save_scene` can write the lights back in the file's frame. ``mesh_source``
+    (static; :class:`~jaxlight.scene.source.MeshSource`) is where the mesh came from when a
+    scene file gave ``mesh.file`` or ``mesh.primitive``, so that :func:`save_scene` writes the
+    reference back instead of the arrays (while the mesh is unchanged); None otherwise.
     """
 
     state: LightingState
@@ -98,3 +102,4 @@ class Scene(eqx.Module):
     # functions take the scene's parts; jit a whole Scene with eqx.filter_jit)
     name: str = ""
     description: str = ""
+    mesh_source: MeshSource | None = eqx.field(static=True, default=None)

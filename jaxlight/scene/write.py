@@ -3,8 +3,11 @@
 Saving (:func:`save_scene`, :func:`scene_to_dict`)
 --------------------------------------------------
 Every field is written explicitly (its default too), except trailing lights that are at
-their OpenGL initial values and ``max_lights`` when it is 8. The mesh is always written as
-arrays (a ``mesh.file`` / ``mesh.primitive`` source is not remembered). The lights are in eye
+their OpenGL initial values and ``max_lights`` when it is 8. A mesh that came from a
+``mesh.file`` is written back as that file reference (relative to the saved file's folder
+where possible; absolute across drives), and one from ``mesh.primitive`` as the primitive's
+spec, as long as the mesh arrays are unchanged (``Scene.mesh_source`` and its digest);
+``inline_mesh=True``, a changed mesh or a scene built in Python write the arrays. The lights are in eye
 space in the state; the file keeps the scene's ``light_modelview`` and the positions and spot
 directions mapped back through its inverse, so a scene written with world-fixed lights stays
 that way. Where ``light_modelview`` is numerically singular (no inverse), the file gets the
@@ -58,9 +61,13 @@ def _light_frame(light_modelview: np.ndarray) -> np.ndarray | None:
     return np.linalg.inv(light_modelview)
 
 
-def scene_to_dict(scene: Scene) -> dict:
+def scene_to_dict(scene: Scene, *, inline_mesh: bool = False, folder: str | os.PathLike | None = None) -> dict:
     """The scene as a dict in the scene format (plain Python lists, numbers, strings, bools),
-    ready for ``json.dump``; :func:`load_scene` reads it back to an equal scene."""
+    ready for ``json.dump``; :func:`load_scene` reads it back to an equal scene.
+
+    The mesh: its source (a file reference, relative to ``folder`` when given, else
+    absolute; or a primitive spec) while it is unchanged, unless ``inline_mesh``; else the
+    arrays."""
     s, st = scene.settings, scene.state
     lm = np.asarray(scene.light_modelview, dtype=np.float64)
     inverse = _light_frame(lm)
@@ -98,13 +105,18 @@ def scene_to_dict(scene: Scene) -> dict:
             material[face] = own
 
     mesh = scene.mesh
-    mesh_out: dict[str, Any] = {
-        "positions": _lists(mesh.positions),
-        "normals": _lists(mesh.normals),
-        "triangles": _lists(np.asarray(mesh.triangles).reshape(-1, 3)),
-    }
-    if mesh.colors is not None:
-        mesh_out["colors"] = _lists(mesh.colors)
+    source = None if inline_mesh or scene.mesh_source is None else scene.mesh_source.entry(
+        mesh, None if folder is None else os.path.abspath(os.fspath(folder)))
+    if source is not None:
+        mesh_out: dict[str, Any] = source
+    else:
+        mesh_out = {
+            "positions": _lists(mesh.positions),
+            "normals": _lists(mesh.normals),
+            "triangles": _lists(np.asarray(mesh.triangles).reshape(-1, 3)),
+        }
+        if mesh.colors is not None:
+            mesh_out["colors"] = _lists(mesh.colors)
 
     out: dict[str, Any] = {
         "name": scene.name,
@@ -168,11 +180,13 @@ def _dumps(value, indent: str = "") -> str:
     return compact(value)
 
 
-def save_scene(scene: Scene, path: str | os.PathLike) -> None:
+def save_scene(scene: Scene, path: str | os.PathLike, *, inline_mesh: bool = False) -> None:
     """Write ``scene`` as a JSON scene file, atomically (see the module docstring for how the
-    lights and the mesh are written)."""
+    lights and the mesh are written: a mesh from a file stays a reference to that file,
+    relative to ``path``'s folder, unless ``inline_mesh=True`` writes its arrays)."""
     try:
-        text = _dumps(scene_to_dict(scene)) + "\n"
+        folder = os.path.dirname(os.path.abspath(os.fspath(path)))
+        text = _dumps(scene_to_dict(scene, inline_mesh=inline_mesh, folder=folder)) + "\n"
     except ValueError as e:  # allow_nan=False: a NaN or infinity in the state or the mesh
         raise SceneError(f"the scene holds a value JSON cannot represent: {e}") from None
     atomic_write({path: lambda f: f.write(text)}, binary=False)
