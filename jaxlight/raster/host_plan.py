@@ -68,6 +68,8 @@ def count_tiles(clip, triangles, width: int, height: int, tile_size: int, *, cul
     front = ccw == ccw_front
     culled = (cull_front & cull_back) | (certain & ((cull_front & front) | (cull_back & ~front)))
     drawn &= ~culled  # (a zero snapped area here may be a sliver on the device: counted)
+    # a repeated corner is a zero area on the device too, exactly (it is never drawn)
+    drawn &= (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])
 
     lo_x, hi_x = Xs.min(axis=1) - 1, Xs.max(axis=1) + 1
     lo_y, hi_y = Ys.min(axis=1) - 1, Ys.max(axis=1) + 1
