@@ -17,7 +17,8 @@ crash is its own) and writes into ``--out``:
 
 Suites (in this order): ``lighting`` (``bench_lighting``), ``render`` (``bench_render``),
 ``accuracy`` (``bench_accuracy``), ``per_fragment`` (``bench_per_fragment``) and ``fit``
-(``bench_fit``), ``capture`` (``bench_capture``); a suite whose module is absent, or that needs an optional dependency that
+(``bench_fit``), ``capture`` (``bench_capture``), ``startup`` (``bench_startup``: time to the
+first picture, cold and warm compilation cache); a suite whose module is absent, or that needs an optional dependency that
 is not installed (:mod:`.optional`), is skipped with a note. Sizes: ``smoke``
 (seconds: the smallest sizes, for the tests; render, per_fragment, fit and the images of
 accuracy are skipped),
@@ -43,11 +44,13 @@ from .optional import missing
 
 HERE = Path(__file__).resolve().parent
 SIZES = ("smoke", "quick", "full")
-SUITES = ("lighting", "render", "accuracy", "per_fragment", "fit", "capture")
+SUITES = ("lighting", "render", "accuracy", "per_fragment", "fit", "capture", "startup")
 MODULES = {"lighting": "bench_lighting", "render": "bench_render", "accuracy": "bench_accuracy",
-           "per_fragment": "bench_per_fragment", "fit": "bench_fit", "capture": "bench_capture"}
+           "per_fragment": "bench_per_fragment", "fit": "bench_fit", "capture": "bench_capture",
+           "startup": "bench_startup"}
 # Wall-clock limit of one suite's process (s): a suite that overruns is reported, not waited for.
 TIMEOUT_S = {"smoke": 300, "quick": 240, "full": 2400}
+TIMEOUT_S_OF = {"startup": {"quick": 600}}  # five fresh processes, two of them compiling everything
 
 
 # ----------------------------------------------------------------------------- one suite
@@ -120,7 +123,7 @@ def _capture(size: str, out: Path) -> None:
 
 
 RUNNERS = {"lighting": _lighting, "render": _render, "accuracy": _accuracy, "per_fragment": _per_fragment,
-           "fit": _fit, "capture": _capture}
+           "fit": _fit, "capture": _capture, "startup": _by_convention("startup")}
 
 
 class _Skip(Exception):
@@ -169,12 +172,13 @@ def run_suite(name: str, size: str, out: Path, tmp: Path) -> dict:
         env["JAX_COMPILATION_CACHE_DIR"] = str(cache)
         env.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS",
                        str(jax.config.jax_persistent_cache_min_compile_time_secs))
+    limit = TIMEOUT_S_OF.get(name, {}).get(size, TIMEOUT_S[size])
     t0 = time.perf_counter()
     try:
         p = subprocess.run([sys.executable, "-m", __package__, "--worker", name, size, str(out.resolve()),
-                            str(status_path)], env=env, capture_output=True, text=True, timeout=TIMEOUT_S[size])
+                            str(status_path)], env=env, capture_output=True, text=True, timeout=limit)
     except subprocess.TimeoutExpired:
-        return {"suite": name, "status": "error", "reason": f"did not finish within {TIMEOUT_S[size]} s",
+        return {"suite": name, "status": "error", "reason": f"did not finish within {limit} s",
                 "wall_s": time.perf_counter() - t0}
     if status_path.exists():
         status = json.loads(status_path.read_text())

@@ -25,7 +25,7 @@ import numpy as np
 from .optional import missing
 
 SUITE_TITLES = {"lighting": "Per-vertex lighting", "render": "Rendering", "accuracy": "Error against run time",
-                "per_fragment": "Per-fragment shading", "fit": "Fitting"}
+                "per_fragment": "Per-fragment shading", "fit": "Fitting", "startup": "Time to the first picture"}
 # Ancestor fields that say which configuration a timing belongs to.
 CONTEXT_KEYS = ("case", "vertices", "faces", "res", "mode", "mesh", "dtype", "sigma", "gamma", "faces_per_pixel",
                 "solver", "name", "label", "kind", "size")
