@@ -14,14 +14,16 @@ per-vertex lighting can draw the spot's pool.
 
 from __future__ import annotations
 
+import equinox as eqx
 import numpy as np
 
 from . import mesh as meshes
+from .mesh import Mesh
 from .scene import Scene, scene_from_dict
 from .transform import look_at
 
 
-def demo_scene_dict(width: int = 512, height: int = 384) -> dict:
+def _demo_mesh() -> Mesh:
     sphere = meshes.sphere(radius=1.0, segments=96, rings=48)
     floor = meshes.plane(width=8.0, height=8.0, segments_x=96, segments_y=96)
     # The floor: the z = 0 plane turned to y = -1 (normal +y).
@@ -32,6 +34,11 @@ def demo_scene_dict(width: int = 512, height: int = 384) -> dict:
     triangles = np.concatenate([sphere.triangles, floor.triangles + len(sphere.positions)])
     colors = np.concatenate([np.tile([0.85, 0.3, 0.22, 1.0], (len(sphere.positions), 1)),
                              np.tile([0.45, 0.47, 0.5, 1.0], (len(fp), 1))])
+    return Mesh(positions.astype(np.float32), normals.astype(np.float32), triangles.astype(np.int32),
+                colors.astype(np.float32))
+
+
+def _demo_settings(width: int, height: int) -> dict:
     return {
         "name": "jaxlight demo",
         "description": "directional, attenuated point and spot light on a shiny sphere over a floor",
@@ -52,10 +59,18 @@ def demo_scene_dict(width: int = 512, height: int = 384) -> dict:
         "light_model": {"ambient": [0.04, 0.04, 0.05, 1]},
         "cull_face": {"enabled": True, "mode": "BACK"},
         "color_material": {"enabled": True, "face": "FRONT", "mode": "AMBIENT_AND_DIFFUSE"},
-        "mesh": {"positions": positions.tolist(), "normals": normals.tolist(), "triangles": triangles.tolist(),
-                 "colors": colors.tolist()},
     }
 
 
+def demo_scene_dict(width: int = 512, height: int = 384) -> dict:
+    m = _demo_mesh()
+    return {**_demo_settings(width, height),
+            "mesh": {"positions": m.positions.tolist(), "normals": m.normals.tolist(), "triangles": m.triangles.tolist(),
+                     "colors": m.colors.tolist()}}
+
+
 def demo_scene(width: int = 512, height: int = 384) -> Scene:
-    return scene_from_dict(demo_scene_dict(width, height))
+    # the mesh as arrays, not through the dict's lists (20k vertices: seconds of parsing)
+    placeholder = {"positions": [[0.0, 0.0, 0.0]], "triangles": []}
+    scene = scene_from_dict({**_demo_settings(width, height), "mesh": placeholder})
+    return eqx.tree_at(lambda s: s.mesh, scene, _demo_mesh())

@@ -6,6 +6,7 @@ Matrices are 4x4, row-major as written in math, acting on column vectors:
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
@@ -78,6 +79,7 @@ def window_coordinates(clip: Float[Array, "N 4"], width: int, height: int) -> Fl
     )
 
 
+@jax.jit  # one small program instead of a compile per eager operation
 def look_at(eye, center, up) -> Float[Array, "4 4"]:
     """gluLookAt's view matrix."""
     eye, center, up = (jnp.asarray(v, dtype=jnp.result_type(float)) for v in (eye, center, up))
