@@ -114,7 +114,9 @@ def write_capture(folder: str, scene: dict, positions, normals, triangles, albed
         clean.append(img)
         enc = jio.srgb_encode(np.clip(img[..., :3], 0, 1))
         enc = np.where(img[..., 3:] > 0, enc + noise * rng.standard_normal(enc.shape), 0.0)
-        jio.write_image(os.path.join(folder, "images", f"view_{k}.png"), np.concatenate([enc, img[..., 3:]], -1))
+        # the noise is a camera's, on the encoded values: the file takes them as they are
+        jio.write_image(os.path.join(folder, "images", f"view_{k}.png"), np.concatenate([enc, img[..., 3:]], -1),
+                        srgb=False)
         frames.append({"file_path": f"images/view_{k}", "transform_matrix": np.linalg.inv(view).tolist(),
                        "fl_x": fx, "fl_y": fy, "cx": cx, "cy": cy})
     with open(os.path.join(folder, "transforms.json"), "w") as f:
