@@ -40,7 +40,7 @@ __all__ = ["__version__", *_EXPORTS]
 
 
 # submodules reachable as attributes (``jl.mesh.sphere()``, ``jl.io.write_image``)
-_SUBMODULES = {"bench", "blocks", "cli", "demo", "features", "files", "gl", "io", "lighting", "lighting_cpu", "mesa",
+_SUBMODULES = {"bench", "blocks", "cache", "cli", "demo", "diagnostics", "features", "files", "gl", "io", "lighting", "lighting_cpu", "mesa",
                "mesh", "per_fragment", "pipeline", "raster", "reference", "safe", "scene", "state", "transform",
                "vertex", "xla"}
 
