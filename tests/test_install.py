@@ -97,7 +97,7 @@ def test_demo_shade_render_fit_cache_from_an_empty_folder(installed):
               "--max-steps", "30"], work, env)
     assert "front.diffuse" in p.stdout
     fitted = json.loads((work / "fitted.json").read_text())
-    np.testing.assert_allclose(fitted["material"]["diffuse"][:3], [0.7, 0.35, 0.2], rtol=1e-2)
+    np.testing.assert_allclose(fitted["material"]["front"]["diffuse"][:3], [0.7, 0.35, 0.2], rtol=1e-2)
     assert fitted["mesh"] == TRUE["mesh"]  # the primitive is kept, not inlined
     assert (work / "fitted_side_by_side.png").is_file()
 
