@@ -28,6 +28,7 @@ from typing import Literal
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from . import lighting, safe, transform
@@ -85,7 +86,7 @@ def resolve(evaluation: str) -> Literal["reference", "cpu"]:
     return evaluation
 
 
-_RGB = jnp.asarray([1.0, 1.0, 1.0, 0.0])  # sums of products carry no alpha
+_RGB = np.asarray([1.0, 1.0, 1.0, 0.0], np.float32)  # sums of products carry no alpha
 
 
 @jax.custom_jvp

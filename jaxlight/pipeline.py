@@ -17,7 +17,9 @@ from __future__ import annotations
 import dataclasses
 from typing import Iterable, Literal
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from . import lighting_cpu, raster, safe, transform
@@ -58,11 +60,17 @@ def facing(clip: Float[Array, "N 4"], triangles, front_face: str = "CCW"):
     return ccw if front_face == "CCW" else ~ccw
 
 
+_clip_positions = jax.jit(transform.clip_positions)  # eagerly: one small program, not one per operation
+
+
 def _clip_and_cull(scene: Scene):
     cam, settings = scene.camera, scene.settings
-    clip = transform.clip_positions(cam.projection, cam.modelview, jnp.asarray(scene.mesh.positions, cam.modelview.dtype))
+    positions = scene.mesh.positions
+    if not isinstance(positions, jax.Array):  # host data: converted on the host
+        positions = np.asarray(positions, cam.modelview.dtype)
+    clip = _clip_positions(cam.projection, cam.modelview, positions)
     cull = settings.cull_face_mode if settings.cull_face else None
-    return clip, jnp.asarray(scene.mesh.triangles, jnp.int32), cull
+    return clip, np.asarray(scene.mesh.triangles, np.int32) if not isinstance(scene.mesh.triangles, jax.Array) else scene.mesh.triangles, cull
 
 
 def plan_scene(scene: Scene, mode: Literal["hard", "soft"] = "hard", soft: SoftSettings = SoftSettings(),

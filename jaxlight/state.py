@@ -31,9 +31,20 @@ class StateError(ValueError):
     """An invalid lighting-state value: names the field path, the value and what is allowed."""
 
 
+def as_float_array(x):
+    """x as a JAX array of the default float dtype; host data is converted on the host and
+    transferred (``jnp.asarray`` would compile a small program per shape)."""
+    dtype = jnp.result_type(float)
+    if isinstance(x, jax.core.Tracer):
+        return jnp.asarray(x, dtype)
+    if isinstance(x, jax.Array):
+        return x if x.dtype == dtype else x.astype(dtype)
+    return jax.device_put(np.asarray(x, dtype=dtype))
+
+
 def _vec(n: int):
     def convert(x):
-        a = jnp.asarray(x, dtype=jnp.result_type(float))
+        a = as_float_array(x)
         if a.shape[-1:] != (n,):
             raise StateError(f"expected {n} components, got an array of shape {a.shape}")
         return a
@@ -42,7 +53,7 @@ def _vec(n: int):
 
 
 def _scalar(x):
-    return jnp.asarray(x, dtype=jnp.result_type(float))
+    return as_float_array(x)
 
 
 def enum(allowed: Sequence[str], what: str):

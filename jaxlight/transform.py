@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from . import safe
@@ -79,33 +80,52 @@ def window_coordinates(clip: Float[Array, "N 4"], width: int, height: int) -> Fl
     )
 
 
-@jax.jit  # one small program instead of a compile per eager operation
+def _host_or_traced(*xs):
+    """NumPy float64 for concrete inputs (a camera is built once, on the host, exactly and
+    without compiling anything); jax.numpy when an input is traced (differentiable)."""
+    if any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(xs)):
+        return jnp, jnp.result_type(float)
+    return np, np.float64
+
+
 def look_at(eye, center, up) -> Float[Array, "4 4"]:
-    """gluLookAt's view matrix."""
-    eye, center, up = (jnp.asarray(v, dtype=jnp.result_type(float)) for v in (eye, center, up))
+    """gluLookAt's view matrix: rows s, u, -f (f = normalize(center - eye), s = normalize(f x
+    up), u = s x f) and translation -R eye. NumPy float64 for concrete inputs, a JAX array
+    when an input is traced."""
+    xp, dtype = _host_or_traced(eye, center, up)
+    eye, center, up = (xp.asarray(v, dtype=dtype) for v in (eye, center, up))
     f = center - eye
-    f = f / jnp.linalg.norm(f)
-    s = jnp.cross(f, up)
-    s = s / jnp.linalg.norm(s)
-    u = jnp.cross(s, f)
-    rot = jnp.stack([s, u, -f])
-    m = jnp.eye(4, dtype=rot.dtype)
-    m = m.at[:3, :3].set(rot)
-    return m.at[:3, 3].set(-rot @ eye)
+    f = f / xp.linalg.norm(f)
+    s = xp.cross(f, up)
+    s = s / xp.linalg.norm(s)
+    u = xp.cross(s, f)
+    rot = xp.stack([s, u, -f])
+    top = xp.concatenate([rot, (-(rot @ eye))[:, None]], axis=1)
+    return xp.concatenate([top, xp.asarray([[0.0, 0.0, 0.0, 1.0]], dtype)], axis=0)
+
+
+def _matrix_from_rows(xp, dtype, rows):
+    return xp.stack([xp.stack([xp.asarray(x, dtype) for x in row]) for row in rows])
 
 
 def perspective(fovy_degrees, aspect, near, far) -> Float[Array, "4 4"]:
-    """gluPerspective's projection matrix."""
-    f = 1 / jnp.tan(jnp.deg2rad(jnp.asarray(fovy_degrees, dtype=jnp.result_type(float))) / 2)
-    m = jnp.zeros((4, 4), dtype=f.dtype)
-    m = m.at[0, 0].set(f / aspect).at[1, 1].set(f)
-    m = m.at[2, 2].set((far + near) / (near - far)).at[2, 3].set(2 * far * near / (near - far))
-    return m.at[3, 2].set(-1.0)
+    """gluPerspective's projection matrix (f = cot(fovy / 2)); NumPy float64 for concrete
+    inputs, a JAX array when an input is traced."""
+    xp, dtype = _host_or_traced(fovy_degrees, aspect, near, far)
+    f = 1 / xp.tan(xp.deg2rad(xp.asarray(fovy_degrees, dtype)) / 2)
+    z = 0 * f
+    return _matrix_from_rows(xp, dtype, [[f / aspect, z, z, z], [z, f, z, z],
+                                         [z, z, (far + near) / (near - far), 2 * far * near / (near - far)],
+                                         [z, z, z - 1, z]])
 
 
 def ortho(left, right, bottom, top, near, far) -> Float[Array, "4 4"]:
-    """glOrtho's projection matrix."""
-    m = jnp.zeros((4, 4), dtype=jnp.result_type(float))
-    m = m.at[0, 0].set(2 / (right - left)).at[1, 1].set(2 / (top - bottom)).at[2, 2].set(-2 / (far - near))
-    m = m.at[0, 3].set(-(right + left) / (right - left)).at[1, 3].set(-(top + bottom) / (top - bottom))
-    return m.at[2, 3].set(-(far + near) / (far - near)).at[3, 3].set(1.0)
+    """glOrtho's projection matrix; NumPy float64 for concrete inputs, a JAX array when an
+    input is traced."""
+    xp, dtype = _host_or_traced(left, right, bottom, top, near, far)
+    z = xp.asarray(0.0, dtype)
+    return _matrix_from_rows(xp, dtype, [
+        [2 / (right - left), z, z, -(right + left) / (right - left)],
+        [z, 2 / (top - bottom), z, -(top + bottom) / (top - bottom)],
+        [z, z, -2 / (far - near), -(far + near) / (far - near)],
+        [z, z, z, z + 1]])

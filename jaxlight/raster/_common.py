@@ -236,7 +236,7 @@ def face_flags(cull, front_face):
     ``cull`` and ``front_face`` are normalised enum strings (or None for no culling).
     """
     return dict(
-        cull_front=jnp.asarray(cull in ("FRONT", "FRONT_AND_BACK")),
-        cull_back=jnp.asarray(cull in ("BACK", "FRONT_AND_BACK")),
-        ccw_front=jnp.asarray(front_face == "CCW"),
+        cull_front=np.asarray(cull in ("FRONT", "FRONT_AND_BACK")),
+        cull_back=np.asarray(cull in ("BACK", "FRONT_AND_BACK")),
+        ccw_front=np.asarray(front_face == "CCW"),
     )

@@ -34,6 +34,7 @@ the large terms.
 from __future__ import annotations
 
 import jax
+import numpy as np
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
@@ -79,8 +80,8 @@ def window_clipped(p: Float[Array, "... 4"], width: int, height: int) -> Float[A
     return jnp.stack([xw, yw, zw], axis=-1)
 
 
-_PLANES = jnp.array(
-    [[-1, 0, 0, 1], [1, 0, 0, 1], [0, -1, 0, 1], [0, 1, 0, 1], [0, 0, 1, 1], [0, 0, -1, 1]], jnp.float32
+_PLANES = np.array(
+    [[-1, 0, 0, 1], [1, 0, 0, 1], [0, -1, 0, 1], [0, 1, 0, 1], [0, 0, 1, 1], [0, 0, -1, 1]], np.float32
 )
 
 

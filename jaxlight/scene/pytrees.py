@@ -11,7 +11,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from ..mesh import Mesh
-from ..state import FACES, LightingState, StateError, _bool, enum
+from ..state import FACES, LightingState, StateError, _bool, as_float_array, enum
 from .source import MeshSource
 
 CULL_MODES = FACES
@@ -26,7 +26,7 @@ def _float_dtype():
 
 
 def _matrix(x):
-    a = jnp.asarray(x, dtype=_float_dtype())
+    a = as_float_array(x)
     if a.shape != (4, 4):
         raise StateError(f"expected a 4x4 matrix, got an array of shape {a.shape}")
     return a
