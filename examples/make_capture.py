@@ -2,7 +2,7 @@
 
     python examples/make_capture.py capture/            # 4 views of 128x128 of a 642-vertex sphere
     jaxlight fit capture/scene.json --views capture/transforms.json --free mesh.colors \\
-        -o fitted/FITTED.json --report fitted/report
+        -o capture/FITTED.json --report capture/report
 
 The folder gets what a capture tool leaves: ``images/view_K.png`` (8-bit sRGB, RGBA: the
 alpha is the object's coverage), ``transforms.json`` (nerfstudio's camera file),

@@ -60,5 +60,5 @@ def test_readme_snippets_run_as_written(tmp_path, monkeypatch):
             if item[:1] == ["demo"]:
                 continue  # the set-up command; tests/test_cli.py runs the demo
             assert main(item + ["--no-progress"] if item[:1] == ["fit"] else item) == 0, item
-    for name in ("sphere.png", "sphere.exr", "photo.png", "fitted.json", "fitted/FITTED.json"):
+    for name in ("sphere.png", "sphere.exr", "photo.png", "fitted.json", "capture/FITTED.json"):
         assert os.path.getsize(name) > 0, name
