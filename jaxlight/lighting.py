@@ -36,7 +36,7 @@ from .features import Features, LightKey
 from .safe import Vec3, dot, neg
 from .state import Light, LightingState, Material
 
-__all__ = ["Shaded", "shade", "attenuation", "spot_factor", "light_vector", "half_vector"]
+__all__ = ["Shaded", "shade", "attenuation", "cone_margin", "spot_factor", "light_vector", "half_vector"]
 
 
 class Shaded(NamedTuple):
@@ -99,20 +99,46 @@ def attenuation(light: Light, d, directional=None):
     return att if directional is None else jnp.where(directional, 1.0, att)
 
 
+def cone_margin(v: Vec3, s_hat: Vec3, cutoff):
+    """g = v · ŝ - cos(cutoff) for unit v and ŝ: >= 0 inside the spot cone, < 0 outside
+    (cutoff in degrees).
+
+    Near a small cutoff v · ŝ and cos(cutoff) both round to 1 in float32 (cos 1e-4 rad does)
+    and their difference cancels, so in front of the light (v · ŝ > 0) the same quantity is
+    evaluated as (1 - cos c) - (1 - cos θ) = 2 sin²(c/2) - |v × ŝ|² / (1 + v · ŝ), θ the
+    angle between v and ŝ: both terms are small and exact to float precision there, and
+    |v × ŝ| = 0 for parallel vectors whatever their rounded lengths, so a vertex on the axis
+    of a cutoff-0 cone is on the edge (g = 0), inside. (This is the test
+    |v - ŝ|² <= 4 sin²(c/2) of unit vectors, without |v - ŝ|'s sensitivity to the length
+    of v.) For a cutoff of exactly 90 the plain v · ŝ (cos 90° = 0) is used, so the 90°
+    cone is exactly the half-space v · ŝ >= 0; behind the light (v · ŝ <= 0, and v = 0 for a
+    light at the vertex) so it is too. The derivative with respect to the cutoff is sin(c)
+    per radian in both forms.
+    """
+    v_dot_s = dot(v, s_hat)
+    c = jnp.deg2rad(cutoff)
+    plain = v_dot_s - jnp.where(cutoff == 90, 0.0, jnp.cos(c))
+    front = v_dot_s > 0
+    x = (v[1] * s_hat[2] - v[2] * s_hat[1], v[2] * s_hat[0] - v[0] * s_hat[2], v[0] * s_hat[1] - v[1] * s_hat[0])
+    half = jnp.sin(0.5 * c)
+    sine = 2 * half * half - dot(x, x) / (1 + jnp.where(front, v_dot_s, 0.0))
+    return jnp.where(front & (cutoff != 90), sine, plain)
+
+
 def spot_factor(key: LightKey, light: Light, v: Vec3):
     """spot_i = (v ⊙ ŝ)^spot_exponent inside the cone (v · ŝ >= cos cutoff), 0 outside, 1 for a
     cutoff of 180 (no spot). v is the unit vector from the light to the vertex, ŝ the
     normalised spot direction.
 
-    A vertex exactly on the cone's edge is inside (the spec; Mesa tests strictly). cos 90° is
-    taken as exactly 0, so that the 90° cone is exactly a half-space.
+    A vertex exactly on the cone's edge is inside (the spec; Mesa tests strictly). The test
+    is :func:`cone_margin` >= 0, which does not cancel near small cutoffs and keeps the 90°
+    cone exactly the half-space v · ŝ >= 0.
     """
     s_hat = safe.normalize((light.spot_direction[0], light.spot_direction[1], light.spot_direction[2]))
-    v_dot_s = dot(v, s_hat)
     cutoff = light.spot_cutoff
-    cos_cutoff = jnp.where(cutoff == 90, 0.0, jnp.cos(jnp.deg2rad(cutoff)))
-    falloff = safe.pow0(jnp.maximum(v_dot_s, 0), light.spot_exponent) if key.spot_exponent else 1.0
-    return jnp.where(cutoff == 180, 1.0, jnp.where(v_dot_s >= cos_cutoff, falloff, 0.0))
+    inside = cone_margin(v, s_hat, cutoff) >= 0
+    falloff = safe.pow0(jnp.maximum(dot(v, s_hat), 0), light.spot_exponent) if key.spot_exponent else 1.0
+    return jnp.where(cutoff == 180, 1.0, jnp.where(inside, falloff, 0.0))
 
 
 def half_vector(VP: Vec3, VP_e: Vec3) -> Vec3:

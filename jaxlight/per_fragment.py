@@ -49,7 +49,7 @@ from jaxtyping import Array, Bool, Float
 
 from . import raster, safe, transform
 from .features import Features
-from .lighting import Shaded
+from .lighting import Shaded, cone_margin
 from .lighting_cpu import shade_with
 from .state import LightingState
 
@@ -160,8 +160,9 @@ def light_fragments(
 
 def _cone_coverage(state: LightingState, i: int, positional: bool, Vf, covered):
     """(α, edge) per pixel for light i's cone: α = 1/2 + g / w on the pixels the edge
-    crosses (``edge``), with g = v · ŝ - cos(cutoff) as :func:`jaxlight.lighting.spot_factor`
-    tests it and w = |∇g| per pixel (central differences over covered neighbours)."""
+    crosses (``edge``), with g = v · ŝ - cos(cutoff) evaluated as :func:`jaxlight.lighting.spot_factor`
+    tests it (:func:`~jaxlight.lighting.cone_margin`) and w = |∇g| per pixel (central
+    differences over covered neighbours)."""
     light = state.lights[i]
     p = light.position
     if positional:
@@ -170,9 +171,7 @@ def _cone_coverage(state: LightingState, i: int, positional: bool, Vf, covered):
         v = safe.neg(safe.normalize((p[0], p[1], p[2])))
         v = tuple(jnp.broadcast_to(x, covered.shape) for x in v)
     s_hat = safe.normalize((light.spot_direction[0], light.spot_direction[1], light.spot_direction[2]))
-    cutoff = light.spot_cutoff
-    cos_cutoff = jnp.where(cutoff == 90, 0.0, jnp.cos(jnp.deg2rad(cutoff)))
-    g = safe.dot(v, s_hat) - cos_cutoff
+    g = cone_margin(v, s_hat, light.spot_cutoff)
     gx, gy = _central_difference(g, covered, 1), _central_difference(g, covered, 0)
     w = safe.length((gx, gy, jnp.zeros_like(gx)))
     edge = covered & (2 * jnp.abs(g) < w)

@@ -42,6 +42,36 @@ def _rot(angle_deg, axis):
     return m
 
 
+def near_axis_scene(cutoff, angles, seed=0, axis_aligned=False):
+    """A spot light with cutoff ``cutoff`` (degrees) and vertices ``angles`` (radians) off its
+    axis, at distances 1 to 5 and random azimuths; only the light's ambient term lights them,
+    so each vertex is 0.5 inside the cone and 0 outside. ``axis_aligned``: the light at the
+    eye pointing down -z (vertices exactly on the axis are then exactly representable)."""
+    rng = np.random.default_rng(seed)
+    if axis_aligned:
+        light, s = np.zeros(3), np.array([0.0, 0.0, -1.0])
+    else:
+        light, s = np.array([0.3, -0.2, 0.5]), np.array([0.1, 0.2, -1.0]) / np.linalg.norm([0.1, 0.2, -1.0])
+    u = np.cross(s, [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    w = np.cross(s, u)
+    P = []
+    for a in angles:
+        phi = rng.uniform(0, 2 * np.pi)
+        ray = np.cos(a) * s + np.sin(a) * (np.cos(phi) * u + np.sin(phi) * w)
+        P.append((light + rng.uniform(1.0, 5.0) * ray).tolist())
+    while len(P) < 3:
+        P.append((light + 2.0 * np.array([1.0, 0.3, -1.0])).tolist())  # far outside every small cone
+    return {"lighting": True,
+            "lights": [{"enabled": True, "position": [*light.tolist(), 1], "spot_direction": s.tolist(), "spot_cutoff": cutoff,
+                        "ambient": [0.5, 0.5, 0.5, 1], "diffuse": [0, 0, 0, 1], "specular": [0, 0, 0, 1]}],
+            "material": {"ambient": [1, 1, 1, 1]}, "light_model": {"ambient": [0, 0, 0, 1]},
+            "mesh": {"positions": P, "normals": [[0, 0, 1]] * len(P), "triangles": [[0, 1, 2]]}}
+
+
+OFF_AXIS = [1e-5, 3e-5, 1e-4, 3e-4, 1e-3, 1e-2, 0.1]
+
+
 def conformance_scenes():
     """(name, scene, mesa_follows_spec). Where the last is a string, Mesa is documented to
     differ there (MESA_NOTES.md, or measured by jaxlight/mesa/vertex_oracle.py) and the scene is
@@ -132,7 +162,17 @@ def conformance_scenes():
                                               "spot_cutoff": 90, "spot_exponent": 2}], mesh_kw={"spread": 2.0}))
     add("spot_cutoff_0", _scene(42, lights=[{"enabled": True, "position": [0, 0, 1, 1], "spot_cutoff": 0,
                                              "ambient": [0.5, 0.5, 0.5, 1]}]))
+    # small cutoffs in float32: v . s and cos(cutoff) both round to 1 within about 3e-4 rad
+    # of the axis, so the cone test must not compare them (jaxlight.lighting.cone_margin)
+    add("spot_cutoff_0_off_axis", near_axis_scene(0.0, OFF_AXIS, seed=46))
+    add("spot_cutoff_0.001_outside", near_axis_scene(0.001, [5e-5, 1e-4, 3e-4, 1e-3, 1e-2], seed=47))
+    add("spot_cutoff_0.1_near_edge", near_axis_scene(0.1, [2e-4, 5e-4, 1e-3, 3e-3, 1e-2, 0.1], seed=48))
     # --- where Mesa is documented to differ: asserted against the spec ---------------------
+    add("spot_cutoff_0_on_axis", near_axis_scene(0.0, [0.0, 0.0, 1e-2], seed=49, axis_aligned=True),
+        "Mesa tests the cone strictly (MESA_NOTES.md): at cutoff 0 the axis is the cone's edge")
+    add("spot_cutoff_0.001_inside", near_axis_scene(0.001, [0.0, 2e-6, 5e-6, 1e-2], seed=50, axis_aligned=True),
+        "Mesa keeps cos(cutoff) in float32, where it is 1 below about 0.014 degrees, and tests it strictly: "
+        "the cone is empty (measured by jaxlight/mesa/vertex_oracle.py)")
     on_cone = {"lighting": True, "lights": [{"enabled": True, "position": [0, 0, 0, 1], "spot_direction": [0, 0, -1], "spot_cutoff": 90}],
                "mesh": {"positions": [[1, 0, 0], [0, 1, 0], [0, 0, -1]], "normals": [[-1, 0, 0], [0, -1, 0], [0, 0, 1]], "triangles": [[0, 1, 2]]}}
     add("vertex_on_cone_edge", on_cone, "Mesa tests the cone strictly (MESA_NOTES.md)")

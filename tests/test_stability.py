@@ -258,9 +258,11 @@ def _unit_at(angle_deg, dtype):
     return f32(p) if dtype == "float32" else p
 
 
-# cutoff -> (angles that are inside, angles that are outside), each resolvable in float32:
-# the float32 cone test cannot tell angles below ~0.02° from the axis apart (cos is 1.0f there)
-CUTOFFS = {0.0: ([0.0], [1.0, 90.0]), 1e-4: ([0.0], [1.0, 90.0]), 89.9999: ([0.0, 45.0, 89.9998], [90.0, 135.0]),
+# cutoff -> (angles that are inside, angles that are outside), each resolvable in float32: the
+# cone test compares 2 sin²(c/2) with |v × ŝ|² / (1 + v · ŝ) (jaxlight.lighting.cone_margin), so
+# float32 resolves angles near the axis that cos cannot (cos is 1.0f below ~0.02°)
+CUTOFFS = {0.0: ([0.0], [1e-4, 1e-2, 1.0, 90.0]), 1e-4: ([0.0, 0.5e-4], [2e-4, 1.0, 90.0]),
+           0.01: ([0.0, 0.005], [0.02, 1.0]), 89.9999: ([0.0, 45.0, 89.9998], [90.0, 135.0]),
            90.0: ([0.0, 45.0, 90.0], [90.001, 180.0]), 180.0: ([0.0, 90.0, 135.0, 180.0], [])}
 
 
@@ -281,17 +283,26 @@ def test_spot_cutoff_grid(cutoff, dtype):
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
-def test_spot_cutoff_tiny_cone_in_float64(dtype):
-    """A 1e-4° cone: float64 tells 0.5e-4° (inside) from 2e-4° (outside); float32 cannot (cos is
-    1.0f for both), and then counts both as inside — the documented float32 limit."""
+def test_spot_cutoff_tiny_cone(dtype):
+    """A 1e-4° cone: 0.5e-4° is inside and 2e-4° outside, in float64 and in float32 (where cos
+    is 1.0f for both, so the test must not compare cosines), as the float64 reference says."""
     d = spot_scene([_unit_at(a, "float64") for a in (0.5e-4, 2e-4, 0.0, 180.0, 0.0)], 1e-4, 0.0)
     out = Kernel(d, dtype)()
-    if dtype == "float64":
-        np.testing.assert_allclose(out, reference_shade(d)["front"], atol=1e-12)
-        assert out[0, 0] == 1.0 and out[1, 0] == 0.0
-    else:
-        assert np.all(out[:2, 0] == 1.0)
+    np.testing.assert_allclose(out, reference_shade(d)["front"], atol=1e-12 if dtype == "float64" else 2e-6)
+    assert out[0, 0] == 1.0 and out[1, 0] == 0.0
     assert out[2, 0] == 1.0 and out[3, 0] == 0.0
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("angle", [1e-6, 1e-5, 1e-4, 1e-3])
+def test_cutoff_0_lights_only_the_axis(angle, dtype):
+    """A cutoff-0 spot (the issue's case): a vertex ``angle`` rad off the axis is outside (cos of
+    1e-4 rad is 1.0f, which a cosine test took for the axis), the axis itself inside."""
+    a = np.rad2deg(angle)
+    d = spot_scene([_unit_at(x, "float64") for x in (a, 0.0, -a, 0.0, 180.0)], 0.0, 0.0)
+    out = Kernel(d, dtype)()
+    np.testing.assert_allclose(out, reference_shade(d)["front"], atol=1e-12 if dtype == "float64" else 2e-6)
+    assert list(out[:, 0]) == [0.0, 1.0, 0.0, 1.0, 0.0]
 
 
 @pytest.mark.parametrize("cutoff", [30.0, 60.0, 89.0])

@@ -32,8 +32,8 @@ generated from the scene, as Mesa's ffvertex_prog does), reading ``gl_LightSourc
 (eye-space position and spot direction as GL stored them), ``gl_FrontMaterial`` /
 ``gl_BackMaterial`` and ``gl_LightModel``. The interpolated normal is renormalised (GLSL
 interpolates it unnormalised). Choices follow SPEC.md / jaxlight where Mesa's fixed
-function departs (MESA_NOTES.md): the cone test is inclusive (``v·ŝ >= cos cutoff``) with
-cos 90° = 0; ``pow(0, 0) = 1``; a light exactly at the fragment has VP = 0. Colour material
+function departs (MESA_NOTES.md): the cone test is inclusive (``v·ŝ >= cos cutoff``, evaluated as
+``|v - ŝ|² <= 4 sin²(cutoff/2)``, which does not cancel near small cutoffs) with cos 90° = 0; ``pow(0, 0) = 1``; a light exactly at the fragment has VP = 0. Colour material
 is applied in the shader from the interpolated ``gl_Color`` (the built-in material uniforms
 do not track a colour *array* per vertex). Two-sided lighting picks the back material and
 the negated normal where ``!gl_FrontFacing``. ``clamp_vertex_color`` clamps the lit primary

@@ -65,9 +65,14 @@ _LIGHT = """    {{  // GL_LIGHT{i}
         float spot = 1.0;
         float cutoff = gl_LightSource[{i}].spotCutoff;
         if (cutoff != 180.0) {{
-            float v_s = dot(-VP, safe_normalize(gl_LightSource[{i}].spotDirection));
-            float cos_cutoff = cutoff == 90.0 ? 0.0 : cos(radians(cutoff));
-            spot = v_s >= cos_cutoff ? pow0(max(v_s, 0.0), gl_LightSource[{i}].spotExponent) : 0.0;
+            vec3 s_hat = safe_normalize(gl_LightSource[{i}].spotDirection);
+            float v_s = dot(-VP, s_hat);
+            // v.s >= cos c, as |v - s|^2 <= 4 sin^2(c/2) for unit v (no cancellation near c = 0)
+            float half_c = sin(0.5 * radians(cutoff));
+            vec3 chord = -VP - s_hat;
+            bool inside = (cutoff == 90.0 || dot(VP, VP) == 0.0) ? v_s >= (cutoff == 90.0 ? 0.0 : cos(radians(cutoff)))
+                                                                  : dot(chord, chord) <= 4.0 * half_c * half_c;
+            spot = inside ? pow0(max(v_s, 0.0), gl_LightSource[{i}].spotExponent) : 0.0;
         }}
         float n_VP = dot(n, VP);
         vec3 h = safe_normalize(VP + VP_e);

@@ -29,9 +29,11 @@ Decisions where SPEC.md leaves room (all documented again in the functions below
   cos(cutoff) <= 0, i.e. only for a cutoff of exactly 90 degrees, and there the spot factor
   is max(0, 0)^exponent = 1 for exponent 0 and 0 otherwise. For any cutoff < 90 the spot
   factor, and with it the whole contribution of that light (ambient too), is 0.
-* Cone edge: inside when v . s >= cos(cutoff) (the edge is inside). cos(90 deg) is exactly
-  0 (so v . s == 0 is on the edge and inside); cos(0 deg) is exactly 1; other cutoffs use
-  float64 ``cos(radians(cutoff))``.
+* Cone edge: inside when v . s >= cos(cutoff) (the edge is inside). For a unit v this is
+  tested as |v - s|^2 <= 4 sin^2(cutoff / 2), which does not cancel near small cutoffs (v . s
+  and cos(cutoff) both round to 1 there); a cutoff of 0 keeps only the axis itself (v = s).
+  cos(90 deg) is exactly 0: the 90-degree cone is the half-space v . s >= 0, tested as such
+  (v . s == 0 is on the edge and inside), and so is a zero v (the light at the vertex).
 * pow(0, 0) = 1 for both the specular and the spot exponent. Shininess 0 gives a specular
   factor of 1 wherever n . VP > 0, for every kind of light (no Mesa (n.L)^(n.L) bug).
 * Normalising a zero vector gives zero (h when VP = -VP_e, VP_e for a vertex at the eye
@@ -96,6 +98,18 @@ def spot_cos_cutoff(cutoff: float) -> float:
     if cutoff == 90.0:
         return 0.0
     return math.cos(math.radians(cutoff))
+
+
+def _inside_cone(v: np.ndarray, s: np.ndarray, v_dot_s: np.ndarray, cutoff: float) -> np.ndarray:
+    """v . s >= cos(cutoff) for v (N x 3, unit or zero) and unit s: |v - s|^2 <= 4 sin^2(c/2)
+    for a unit v below 90 degrees (the same inequality for unit vectors, without the
+    cancellation of v . s - cos c near c = 0); v . s >= 0 for 90 degrees and for v = 0."""
+    if cutoff == 90.0:
+        return v_dot_s >= 0.0
+    chord2 = _dot(v - s, v - s)
+    limit = 4.0 * math.sin(math.radians(cutoff) / 2.0) ** 2
+    unit = _dot(v, v) > 0.0
+    return np.where(unit, chord2 <= limit, v_dot_s >= spot_cos_cutoff(cutoff))
 
 
 # ---------------------------------------------------------------------------------------
@@ -185,7 +199,7 @@ def _att_spot(light: dict, spot_direction: np.ndarray, VP: np.ndarray,
         # light is at the vertex). Directional: -normalize(position.xyz) for all vertices.
         v = -VP
         v_dot_s = _dot(v, s)
-        inside = v_dot_s >= spot_cos_cutoff(light["spot_cutoff"])
+        inside = _inside_cone(v, s, v_dot_s, light["spot_cutoff"])
         spot = np.where(inside, np.maximum(v_dot_s, 0.0) ** light["spot_exponent"], 0.0)
     return att, spot
 

@@ -120,7 +120,14 @@ def numpy_shade(V: np.ndarray, n: np.ndarray, lights: Sequence[Mapping],
             s = s / np.sqrt(np.dot(s, s))
             v_dot_s = -(lx * s[0] + ly * s[1] + lz * s[2])  # v = -VP
             exponent = _F32(light.get("spot_exponent", 0.0))
-            inside = v_dot_s >= _cos_cutoff(cutoff)
+            if cutoff == 90.0:
+                inside = v_dot_s >= _F32(0.0)
+            else:  # |v - s|^2 <= 4 sin^2(c/2): v . s >= cos c without cancelling near c = 0
+                dx, dy, dz = -lx - s[0], -ly - s[1], -lz - s[2]
+                half = _F32(math.sin(math.radians(cutoff) / 2))
+                inside = dx * dx + dy * dy + dz * dz <= _F32(4) * half * half
+                if positional:  # the light at the vertex (v = 0): v . s = 0 against cos c
+                    inside = np.where(d > 0, inside, v_dot_s >= _cos_cutoff(cutoff))
             if exponent == 0:
                 spot = inside.astype(_F32)
             else:
