@@ -12,7 +12,10 @@ not decreased by more than ``stall_rtol`` (relative) over ``stall_steps`` steps 
 at its working precision: ``"stalled"``), or the raw parameters have moved by at most
 ``stall_xtol`` (relative to ``1 + |u|``) over those steps (``"stalled"`` too; both default
 to 100 machine epsilons of the working dtype); ``callback(step, loss, values)`` returned True
-(``"callback"``); Ctrl-C (``"interrupted"``); ``max_steps`` (``"nonlinear_max_steps_reached"``);
+(``"callback"``); Ctrl-C (``"interrupted"``: seen while a step runs, since the loop waits for
+each step by polling rather than blocking; the parameters of the last completed step are
+kept and nothing more is compiled, so the result is ready at once, without standard errors);
+``max_steps`` (``"nonlinear_max_steps_reached"``);
 a solver failure (its optimistix name); a non-finite step (``"nonfinite"``: the last finite
 parameters are kept, so no NaN reaches the state).
 """
@@ -28,6 +31,8 @@ import jax.numpy as jnp
 import lineax as lx
 import numpy as np
 import optimistix as optx
+
+from jaxlight import interrupts
 
 from .errors import FitError
 from .problem import Problem
@@ -277,47 +282,59 @@ docstring for when it stops.
     us: list[np.ndarray] = [np.asarray(u, np.float64)]
     t_start = time.perf_counter()
     try:
-        for steps in range(1, max_steps + 1):
-            u2, dynamic2, done, result, loss, finite, flat = compiled(u, dynamic, args)
-            # one transfer for everything the loop reads on the host
-            u_host, done, result, loss, finite, flat = jax.device_get((u2, done, result, loss, finite, flat))
-            loss = float(loss)
-            if not bool(finite):
-                code = "nonfinite"
-                steps -= 1
-                break
-            u, dynamic = u2, dynamic2
-            elapsed = time.perf_counter() - t_start
-            values = unflatten(np.asarray(flat, np.float64))
-            history.append((elapsed, loss, values))
-            losses.append(loss)
-            bar.update(1)
-            bar.set_postfix(loss=f"{loss:.4e}")
-            name = _result_name(result)
-            if name != "successful":
-                code = name
-                break
-            if bool(done):
-                code = "successful"
-                break
-            if callback is not None and callback(steps, loss, values):
-                code = "callback"
-                break
-            us.append(np.asarray(u_host, np.float64))
-            if len(losses) > stall_steps:
-                old = losses[-stall_steps - 1]
-                moved = np.max(np.abs(np.asarray(us[-stall_steps:]) - us[-stall_steps - 1]) / (1 + np.abs(us[-1])))
-                if old - min(losses[-stall_steps:]) <= stall_rtol * abs(old) or moved <= stall_xtol:
-                    code = "stalled"
+        with interrupts.catching():  # the command line raises Ctrl-C here instead of exiting
+            for steps in range(1, max_steps + 1):
+                u2, dynamic2, done, result, loss, finite, flat = compiled(u, dynamic, args)
+                _wait(finite)
+                # one transfer for everything the loop reads on the host
+                u_host, done, result, loss, finite, flat = jax.device_get((u2, done, result, loss, finite, flat))
+                loss = float(loss)
+                if not bool(finite):
+                    code = "nonfinite"
+                    steps -= 1
                     break
+                u, dynamic = u2, dynamic2
+                elapsed = time.perf_counter() - t_start
+                values = unflatten(np.asarray(flat, np.float64))
+                history.append((elapsed, loss, values))
+                losses.append(loss)
+                bar.update(1)
+                bar.set_postfix(loss=f"{loss:.4e}")
+                name = _result_name(result)
+                if name != "successful":
+                    code = name
+                    break
+                if bool(done):
+                    code = "successful"
+                    break
+                if callback is not None and callback(steps, loss, values):
+                    code = "callback"
+                    break
+                us.append(np.asarray(u_host, np.float64))
+                if len(losses) > stall_steps:
+                    old = losses[-stall_steps - 1]
+                    moved = np.max(np.abs(np.asarray(us[-stall_steps:]) - us[-stall_steps - 1]) / (1 + np.abs(us[-1])))
+                    if old - min(losses[-stall_steps:]) <= stall_rtol * abs(old) or moved <= stall_xtol:
+                        code = "stalled"
+                        break
     except KeyboardInterrupt:
         code = "interrupted"
+        steps = len(history)
     finally:
         bar.close()
     wall = time.perf_counter() - t_start
     if code is None:
         code = "nonlinear_max_steps_reached"
-    return _finish(problem, u, args, steps, wall, compile_time, code, history)
+    return _finish(problem, u, args, steps, wall, compile_time, code, history, final=code != "interrupted")
+
+
+def _wait(x: jax.Array) -> None:
+    """Wait for ``x`` (an output of the step just dispatched) by polling, so that Python's
+    signal handlers, Ctrl-C's among them, run while the step computes."""
+    delay = 1e-4
+    while not x.is_ready():
+        time.sleep(delay)
+        delay = min(2 * delay, 0.02)
 
 
 def _final_fn(problem: Problem):
@@ -364,6 +381,9 @@ def _finish(problem: Problem, u, args, steps: int, wall: float, compile_time: fl
         stderr = {n: np.full(s, np.inf) if s > 1 else np.float64(np.inf) for n, s in zip(names, sizes)}
         warnings.append(MESSAGES[code])
         rmse, loss = 0.0, 0.0
+        if history:  # interrupted: the last completed step's loss (of the robust residuals, if any)
+            loss = float(history[-1][1])
+            rmse = float(np.sqrt(2 * loss / max(problem.num_residuals, 1))) / problem.scale
     psnr = float(10 * np.log10(1.0 / rmse**2)) if rmse > 0 else float("inf")
     states = problem.states(u)
     scenes = [eqx.tree_at(lambda s: s.state, v.scene, st) for v, st in zip(problem.views, states)]

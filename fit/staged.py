@@ -88,6 +88,8 @@ def solve_all(problem: Problem, *, rounds: int = 8, **solve_kwargs) -> Result:
         staged = copy.copy(problem)
         staged.u0 = u
         result = solve(staged, **solve_kwargs)
+        if result.code == "interrupted":  # Ctrl-C: the last completed step's fit, no more searches
+            return result
         u = np.asarray(result.u, np.float64)
         key = (tuple(searches[n].interval for n in steps), result.loss)
         if last is not None and key[0] == last[0] and abs(key[1] - last[1]) <= 1e-6 * max(abs(last[1]), 1e-30):
@@ -130,6 +132,8 @@ def _surrogate_start(problem: Problem, solve_kwargs) -> np.ndarray:
                         gain=problem.gain, loss=problem.loss, loss_scale=problem.loss_scale,
                         exclude_saturated=False, soft=problem.soft, devices=problem.devices, spot_antialias=True)
     result = solve(surrogate, **solve_kwargs)
+    if result.code == "interrupted":  # Ctrl-C before the real fit began: nothing to keep
+        raise KeyboardInterrupt
     return np.asarray(result.u if np.all(np.isfinite(result.u)) else problem.u0, np.float64)
 
 

@@ -46,13 +46,15 @@ failed write leaves nothing behind.
 
 from __future__ import annotations
 
+import io
 import os
 import struct
 import zlib
 
 import numpy as np
 
-from .files import atomic_write
+from . import limits
+from .files import atomic_write, read_regular_file
 
 __all__ = [
     "write_image",
@@ -342,8 +344,10 @@ def _read_png16(path: str, blob: bytes) -> np.ndarray:
     if interlace:
         raise ValueError("interlaced (Adam7) 16-bit PNGs are not supported")
     bpp = 2 * channels
-    data = np.frombuffer(zlib.decompress(b"".join(idat)), np.uint8)
-    if data.size < h * (1 + w * bpp):
+    _check_pixels(w, h)
+    size = h * (1 + w * bpp)
+    data = np.frombuffer(zlib.decompressobj().decompress(b"".join(idat), size), np.uint8)  # at most size bytes
+    if data.size < size:
         raise ValueError("truncated PNG image data")
     rows = _unfilter(data[: h * (1 + w * bpp)], h, w * bpp, bpp)
     px = rows.view(">u2").reshape(h, w, channels).astype(np.float32)
@@ -354,10 +358,18 @@ def _read_png16(path: str, blob: bytes) -> np.ndarray:
     return px / np.float32(65535)
 
 
-def _read_pillow(path: str) -> np.ndarray:
+def _check_pixels(width: int, height: int) -> None:
+    """ValueError when a ``width`` x ``height`` image is over the pixel budget (before decoding)."""
+    if width * height > limits.VIEWPORT_PIXELS:
+        raise ValueError(f"{width}x{height} pixels; allowed: at most {limits.VIEWPORT_PIXELS} "
+                         "(jaxlight.limits.VIEWPORT_PIXELS)")
+
+
+def _read_pillow(blob: bytes) -> np.ndarray:
     from PIL import Image
 
-    with Image.open(path) as im:
+    with Image.open(io.BytesIO(blob)) as im:
+        _check_pixels(*im.size)  # the header's size, before the pixels are decoded
         im.load()
         mode = im.mode
         if mode in ("P", "PA") or ("transparency" in im.info and mode in ("L", "RGB", "I;16", "I")):
@@ -381,10 +393,13 @@ def _read_pillow(path: str) -> np.ndarray:
     raise ValueError(f"Pillow mode {mode!r} is not supported")
 
 
-def _read_exr(path: str) -> np.ndarray:
+def _read_exr(blob: bytes) -> np.ndarray:
     import OpenEXR
 
-    f = OpenEXR.File(path, separate_channels=True)
+    header = OpenEXR.File(io.BytesIO(blob), header_only=True).header()
+    lo, hi = (np.asarray(c, np.int64) for c in header["dataWindow"])
+    _check_pixels(int(hi[0] - lo[0] + 1), int(hi[1] - lo[1] + 1))
+    f = OpenEXR.File(io.BytesIO(blob), separate_channels=True)
     channels = f.channels(0)
     names = sorted(channels)
 
@@ -405,6 +420,21 @@ def _read_exr(path: str) -> np.ndarray:
         raise ValueError(f"no R, G, B or Y channels; the file has {names}")
     alpha = plane("A") if "A" in names else np.ones_like(planes[0])
     return np.stack(planes + [alpha], axis=-1)
+
+
+def _read_npy(blob: bytes) -> np.ndarray:
+    f = io.BytesIO(blob)
+    version = np.lib.format.read_magic(f)
+    if version in ((1, 0), (2, 0)):  # the header's shape, before the data is read
+        read = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, _, dtype = read(f)
+        if dtype.kind == "f" and len(shape) >= 2:
+            _check_pixels(int(shape[1]), int(shape[0]))
+    f.seek(0)
+    a = np.load(f, allow_pickle=False)
+    if a.dtype.kind not in "f":
+        raise ValueError(f"npy dtype {a.dtype}; allowed: a float array")
+    return a
 
 
 def existing_file(path, kind: str, extensions) -> tuple[str, str]:
@@ -433,23 +463,25 @@ def read_image(path, srgb: bool | None = None) -> np.ndarray:
     naming the file for an unsupported extension or content.
     """
     decode = srgb_by_format(path, srgb)
-    path, ext = existing_file(path, "image", READ_EXTENSIONS)
+    path = os.fspath(path)
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in READ_EXTENSIONS:
+        raise ValueError(
+            f"image file {path!r}: unsupported extension {ext or '(none)'!r}; allowed: {', '.join(READ_EXTENSIONS)}"
+        )
+    try:
+        blob = read_regular_file(path, limits.IMAGE_FILE_BYTES, what=f"image file {path!r}")
+    except FileNotFoundError:
+        raise FileNotFoundError(f"image file {path!r} does not exist") from None
     try:
         if ext == ".npy":
-            a = np.load(path, allow_pickle=False)
-            if a.dtype.kind not in "f":
-                raise ValueError(f"npy dtype {a.dtype}; allowed: a float array")
+            a = _read_npy(blob)
         elif ext == ".exr":
-            a = _read_exr(path)
+            a = _read_exr(blob)
+        elif ext == ".png" and blob[:8] == b"\x89PNG\r\n\x1a\n" and len(blob) > 33 and blob[24] == 16:
+            a = _read_png16(path, blob)  # IHDR's bit depth is byte 24 of the file
         else:
-            with open(path, "rb") as f:
-                blob = f.read()
-            if ext == ".png" and blob[:8] == b"\x89PNG\r\n\x1a\n" and len(blob) > 33 and blob[24] == 16:
-                a = _read_png16(path, blob)  # IHDR's bit depth is byte 24 of the file
-            else:
-                a = _read_pillow(path)
-    except FileNotFoundError:
-        raise
+            a = _read_pillow(blob)
     except Exception as e:  # OpenEXR raises RuntimeError, Pillow UnidentifiedImageError, ...
         raise ValueError(f"image file {path!r}: cannot be read: {e}") from e
     img = _to_rgba(a, path)

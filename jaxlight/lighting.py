@@ -113,11 +113,12 @@ def cone_margin(v: Vec3, s_hat: Vec3, cutoff):
     of v.) For a cutoff of exactly 90 the plain v · ŝ (cos 90° = 0) is used, so the 90°
     cone is exactly the half-space v · ŝ >= 0; behind the light (v · ŝ <= 0, and v = 0 for a
     light at the vertex) so it is too. The derivative with respect to the cutoff is sin(c)
-    per radian in both forms.
+    per radian in both forms, at 90 too.
     """
     v_dot_s = dot(v, s_hat)
     c = jnp.deg2rad(cutoff)
-    plain = v_dot_s - jnp.where(cutoff == 90, 0.0, jnp.cos(c))
+    cos_c = jnp.cos(c)
+    plain = v_dot_s - jnp.where(cutoff == 90, cos_c - jax.lax.stop_gradient(cos_c), cos_c)  # 0 at 90, slope kept
     front = v_dot_s > 0
     x = (v[1] * s_hat[2] - v[2] * s_hat[1], v[2] * s_hat[0] - v[0] * s_hat[2], v[0] * s_hat[1] - v[1] * s_hat[0])
     half = jnp.sin(0.5 * c)

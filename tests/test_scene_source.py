@@ -27,15 +27,21 @@ def test_a_mesh_file_stays_a_reference_relative_to_the_saved_file(tmp_path):
     _mesh_file(tmp_path / "meshes")
     (tmp_path / "scene.json").write_text(json.dumps({**SCENE, "mesh": {"file": "meshes/ball.obj"}}))
     s = load_scene(tmp_path / "scene.json")
-    save_scene(s, tmp_path / "out" / "copy.json")
-    text = (tmp_path / "out" / "copy.json").read_text()
-    assert json.loads(text)["mesh"] == {"file": "../meshes/ball.obj"}
+    save_scene(s, tmp_path / "beside.json")
+    text = (tmp_path / "beside.json").read_text()
+    assert json.loads(text)["mesh"] == {"file": "meshes/ball.obj"}
     assert len(text) < 4000  # not the 800 vertices
+    t = load_scene(tmp_path / "beside.json")
+    for a, b in zip(t.mesh, s.mesh):
+        assert (a is None and b is None) or np.array_equal(a, b)
+    # out/ cannot reach ../meshes (load_scene refuses mesh files outside a scene's folder):
+    # the arrays are written, and the copy reads back on its own
+    save_scene(s, tmp_path / "out" / "copy.json")
+    mesh = json.loads((tmp_path / "out" / "copy.json").read_text())["mesh"]
+    assert "file" not in mesh and len(mesh["positions"]) == len(s.mesh.positions)
     t = load_scene(tmp_path / "out" / "copy.json")
     for a, b in zip(t.mesh, s.mesh):
         assert (a is None and b is None) or np.array_equal(a, b)
-    save_scene(s, tmp_path / "beside.json")
-    assert json.loads((tmp_path / "beside.json").read_text())["mesh"] == {"file": "meshes/ball.obj"}
 
 
 def test_a_changed_mesh_or_inline_mesh_writes_the_arrays(tmp_path):

@@ -47,6 +47,7 @@ def run(args, *, names: list[str], bounds: dict, init: dict, error) -> int:
     one-line user error."""
     t_start = time.perf_counter()
     import jaxlight
+    from jaxlight.cli.shared import CommandError, check_outputs
     from jaxlight.scene import SceneError
 
     from ..params import FitError
@@ -64,9 +65,10 @@ def run(args, *, names: list[str], bounds: dict, init: dict, error) -> int:
     if not os.path.isdir(folder):
         error(f"-o {out}: the folder {folder!r} does not exist")
     written = [out, *outputs_of(out)]
-    inputs = {os.path.abspath(p) for p in (args.scene, args.views) if p}
-    if any(os.path.abspath(p) in inputs for p in written):
-        error(f"-o {out}: would overwrite an input file; allowed: a new path")
+    try:  # by inode and real path, symlinks and hard links included (jaxlight.cli.shared)
+        check_outputs([("-o", p) for p in written], [p for p in (args.scene, args.views) if p])
+    except CommandError as e:
+        error(str(e))
     if args.loss not in ("l2", "huber"):
         error(f"--loss {args.loss}: allowed with --views: l2, huber")
     if args.target:
@@ -81,10 +83,15 @@ def run(args, *, names: list[str], bounds: dict, init: dict, error) -> int:
     if getattr(args, "solver", "lm") != "lm":
         error(f"--solver {args.solver}: a capture fit solves the colours by CG and the globals by Nelder-Mead and "
               "Levenberg-Marquardt; allowed with --views: lm (the default)")
+    read: list[str] = []
     try:
-        scene = jaxlight.load_scene(args.scene)
+        scene = jaxlight.load_scene(args.scene, allow_outside=getattr(args, "allow_outside", False), files=read)
+        check_outputs([("-o", p) for p in written], read)  # and the mesh file
     except SceneError as e:
-        error(f"{args.scene}: {e}")
+        message = str(e)
+        error(message if message.startswith(f"{args.scene}:") else f"{args.scene}: {message}")
+    except CommandError as e:
+        error(str(e))
     if scene.state.lighting and scene.settings.shading == "PER_VERTEX":
         _info(f"note: {args.scene} shades per vertex (Gouraud, OpenGL's default) while photos are shaded per pixel: "
               'with "shading": "PER_FRAGMENT" the fit models them better (and can fit a light)')

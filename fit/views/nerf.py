@@ -84,15 +84,21 @@ def _unique(pairs):
 
 def load_json(path: str) -> object:
     """Strict JSON from ``path``: no NaN/Infinity literals, no duplicate keys."""
-    try:
-        with open(path, encoding="utf-8") as f:
-            text = f.read()
+    from jaxlight.files import InputFileError, read_regular_file
+    from jaxlight.limits import SCENE_FILE_BYTES
+
+    try:  # a regular file within the scene files' cap: never a FIFO or a device that blocks
+        text = read_regular_file(path, SCENE_FILE_BYTES).decode("utf-8")
+    except InputFileError as e:
+        raise ViewsError(str(e)) from None
     except UnicodeDecodeError as e:
         raise ViewsError(f"{path}: not UTF-8 text ({e}); allowed: a JSON file") from None
     try:
         return json.loads(text, parse_constant=_reject_constant, object_pairs_hook=_unique)
     except json.JSONDecodeError as e:
         raise ViewsError(f"{path}: not valid JSON: {e}") from None
+    except RecursionError:
+        raise ViewsError(f"{path}: not valid JSON: nested too deeply") from None
     except ViewsError as e:
         raise ViewsError(f"{path}: {e}") from None
 

@@ -3,15 +3,27 @@
 This module is the dispatcher; each subcommand is a module ``cmd_<name>`` with ``add(sub)``,
 which declares its arguments, and ``run(args) -> int``, which runs it and imports JAX and
 the heavy parts of jaxlight only then (so that ``--help`` and usage errors stay light).
-Errors the user can fix (a bad scene, a missing file, a bad option) print one line
-``jaxlight: error: <message>`` on stderr and exit with status 2, without a traceback and
-without writing any output file. Set the environment variable ``JAXLIGHT_TRACEBACK=1`` to
-get the traceback instead. Warnings (:mod:`jaxlight.diagnostics`: a scene that renders as OpenGL
-does but probably not as meant) print one line each, ``jaxlight: warning: <message>``.
+Warnings (:mod:`jaxlight.diagnostics`: a scene that renders as OpenGL does but probably not
+as meant) print one line each, ``jaxlight: warning: <message>``.
 
 The commands that compile keep their compiled kernels between runs in JAX's persistent
 compilation cache (:mod:`.cache_options`: ``--no-cache``, ``--cache-dir DIR``, before or
 after the subcommand; ``jaxlight cache info | clear``).
+
+Exit statuses, the same for every subcommand (``docs/limits.md``):
+
+* 0: done.
+* 1: a failure that is not the input's fault (a bug, out of memory, a benchmark suite that
+  failed): one line ``jaxlight: internal error: ...`` on stderr.
+* 2: bad input or usage (a bad scene, a missing file, a bad option, an output that names an
+  input): one line ``jaxlight: error: <message>`` on stderr, without a traceback and without
+  writing any output file.
+* 130: interrupted (Ctrl-C; ``jaxlight fit`` writes its best fit so far first); 143:
+  terminated (SIGTERM). Nothing is left half-written (:mod:`.signals`).
+
+Set the environment variable ``JAXLIGHT_TRACEBACK=1`` to get the traceback instead of the
+one line. Messages are printed with control characters escaped, so a hostile file name or
+field name cannot write to the terminal.
 
 :func:`main` returns the exit status (``sys.exit(main())`` is what the console script does),
 so tests can call it in-process and share JAX's compilation cache.
@@ -21,11 +33,14 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
+import sys
 from typing import Sequence
 
 from .._version import __version__
 from . import cache_options, cmd_bench, cmd_cache, cmd_demo, cmd_fit, cmd_render, cmd_shade
-from .shared import PROG, CommandError, Parser, error, warnings_as_lines
+from .shared import PROG, CommandError, Parser, error, failure, info, warnings_as_lines
+from .signals import INTERRUPTED, TERMINATED, Terminated, handled
 
 __all__ = ["CommandError", "PROG", "SUBCOMMANDS", "build_parser", "main"]
 
@@ -47,17 +62,67 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line with ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
+    """Run the command line with ``argv`` (default ``sys.argv[1:]``); returns the exit status.
+
+    Run as the command (``argv`` None), a signal ends the process at once with its status
+    (:mod:`.signals`; ``os._exit`` after flushing also when the status comes back here: XLA
+    may still be compiling in its own threads, and tearing the interpreter down under them
+    can crash it, SIGSEGV instead of 130). In-process, signals raise."""
+    with handled(PROG, hard_exit=argv is None) as signals:
+        try:
+            status = _dispatch(argv, signals)
+        except (KeyboardInterrupt, Terminated):  # a second signal while the first was being reported
+            if os.environ.get("JAXLIGHT_TRACEBACK"):
+                raise
+            status = _signalled(signals) or INTERRUPTED
+    if argv is None and status in (INTERRUPTED, TERMINATED):
+        for stream in (sys.stdout, sys.stderr):
+            stream.flush()
+        os._exit(status)
+    return status
+
+
+def _dispatch(argv: Sequence[str] | None, signals) -> int:
+    traceback = bool(os.environ.get("JAXLIGHT_TRACEBACK"))
     try:
         args = build_parser().parse_args(argv)
         with cache_options.configured(args), warnings_as_lines():
             return args.func(args)
     except SystemExit as e:  # --help, --version
         return e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
+    except (KeyboardInterrupt, Terminated):
+        if traceback:
+            raise
+        return _signalled(signals) or INTERRUPTED
     except (CommandError, ValueError, OSError) as e:
-        if os.environ.get("JAXLIGHT_TRACEBACK"):
+        signals.settled = True
+        if traceback:
             raise
         message = str(e) or type(e).__name__
         if isinstance(e, OSError) and e.filename is not None and e.strerror:
             message = f"{e.filename}: {e.strerror}"
-        return error(" ".join(message.split()))
+        return _signalled(signals) or error(" ".join(message.split()))
+    except MemoryError:
+        signals.settled = True
+        if traceback:
+            raise
+        return _signalled(signals) or failure("out of memory (see docs/limits.md for the sizes jaxlight accepts)")
+    except Exception as e:  # a bug, or the runtime (XLA) failing: exit 1, not "bad input"
+        signals.settled = True
+        if traceback:
+            raise
+        text = " ".join(str(e).split())[:400]
+        return _signalled(signals) or failure(f"{type(e).__name__}: {text} (set JAXLIGHT_TRACEBACK=1 for the traceback)")
+
+
+def _signalled(signals) -> int | None:
+    """After a signal (whatever error it surfaced as: an ImportError while JAX loads, say):
+    its line (once) and status; None when none arrived."""
+    signals.settled = True
+    if not signals.received:
+        return None
+    status = TERMINATED if signals.received[-1] == signal.SIGTERM else INTERRUPTED
+    if not signals.reported:
+        signals.reported = True
+        info("terminated" if status == TERMINATED else "interrupted")
+    return status

@@ -8,7 +8,16 @@ import os
 from typing import Callable, Sequence
 
 from . import fit_capture
-from .shared import CommandError, add_soft_options, check_folder, info, soft_settings
+from .shared import (
+    CommandError,
+    add_allow_outside,
+    add_soft_options,
+    check_outputs,
+    info,
+    load_scene_arg,
+    soft_settings,
+)
+from .signals import INTERRUPTED
 
 FIT_SOLVERS = ("lm", "gn", "dogleg", "bfgs", "adam")
 
@@ -66,6 +75,7 @@ def add(sub) -> None:
     p.add_argument("--side-by-side", metavar="PNG", default=None,
                    help="target | fit | |difference| image (default: FITTED_side_by_side.png beside -o)")
     p.add_argument("--no-side-by-side", action="store_true", help="do not write the side-by-side image")
+    add_allow_outside(p)
     add_soft_options(p)
     fit_capture.add_arguments(p)
     p.set_defaults(func=run)
@@ -112,7 +122,12 @@ def _init(name: str, value: str):
     return values[0] if len(values) == 1 else values
 
 
-def _fit_outputs(args) -> tuple[str, str | None]:
+def _per_view_names(args) -> list[str]:
+    return [n.strip() for group in args.per_view for n in group.split(",") if n.strip()]
+
+
+def _fit_outputs(args) -> tuple[str, str | None, list[tuple[str, str]]]:
+    """-o, the side-by-side image (or None) and every (option, path) the fit writes."""
     out = args.output
     if os.path.splitext(out)[1].lower() != ".json":
         raise CommandError(f"-o {out}: allowed: a .json scene file")
@@ -123,18 +138,27 @@ def _fit_outputs(args) -> tuple[str, str | None]:
             raise CommandError(f"--side-by-side {side}: allowed: a .png file")
     elif args.side_by_side:
         raise CommandError("--side-by-side and --no-side-by-side cannot be given together")
-    for path in (out, side):
-        if path is not None:
-            check_folder(path)
-    if side is not None and os.path.abspath(side) == os.path.abspath(out):
-        raise CommandError("-o and --side-by-side must name different files")
-    return out, side
+    outputs = [("-o", out)]
+    if len(args.target) > 1 and (args.scenes or _per_view_names(args)):  # a fitted scene per view
+        stem, ext = os.path.splitext(out)
+        outputs += [(f"-o (view {i})", f"{stem}.view{i}{ext}") for i in range(1, len(args.target))]
+    if side is not None:
+        outputs.append(("--side-by-side", side))
+    return out, side, outputs
+
+
+def _interrupted_scene(scene, result):
+    """The best fit so far, marked in its ``description`` as an interrupted fit."""
+    import equinox as eqx
+
+    note = (f"jaxlight fit: INTERRUPTED (Ctrl-C) after {result.steps} solver steps; these are the parameters of the "
+            "last completed step, not a converged fit")
+    text = f"{note}. {scene.description}" if scene.description else note
+    return eqx.tree_at(lambda s: s.description, scene, text)
 
 
 def run(args) -> int:
     import numpy as np
-
-    from ..scene import SceneError, load_scene, save_scene
 
     names = [n.strip() for group in args.free for n in group.split(",") if n.strip()]
     if not names:
@@ -147,7 +171,8 @@ def run(args) -> int:
     fit_capture.check_unused(args)
     if not args.target:
         raise CommandError("--target: missing; allowed: one or more target images, or --views for a capture")
-    out, side = _fit_outputs(args)
+    out, side, outputs = _fit_outputs(args)
+    check_outputs(outputs, [args.scene, *args.scenes, *args.target, *args.mask])
     soft = soft_settings(args)
     targets = args.target
     if args.scenes and len(args.scenes) != len(targets) - 1:
@@ -165,12 +190,11 @@ def run(args) -> int:
 
     scene_files = [args.scene] + (args.scenes or [args.scene] * (len(targets) - 1))
     loaded: dict[str, object] = {}
+    read: list[str] = []
     for path in scene_files:
         if path not in loaded:
-            try:
-                loaded[path] = load_scene(path)
-            except SceneError as e:
-                raise CommandError(f"{path}: {e}") from None
+            loaded[path] = load_scene_arg(path, args.allow_outside, read)
+    check_outputs(outputs, read)  # and the mesh files
     scenes = [loaded[p] for p in scene_files]
     masks = args.mask * len(targets) if len(args.mask) == 1 else (args.mask or [None] * len(targets))
     views, loaded_targets = [], []
@@ -185,7 +209,7 @@ def run(args) -> int:
         info(f"fit: target {path}: {t.width}x{t.height}, {curve}, {int(t.mask.sum())} pixels in the mask, "
               f"{int((t.saturated & t.mask).sum())} saturated" + (f", {t.nonfinite} not finite" if t.nonfinite else ""))
     spec = fit.free(scenes[0].state, names, bounds=bounds or None, init=init or None)
-    per_view = [n.strip() for group in args.per_view for n in group.split(",") if n.strip()]
+    per_view = _per_view_names(args)
     # a free cutoff per fragment is smooth with the cone's edge box-filtered (per vertex: fit.solve_all's search)
     antialias = args.mode == "hard" and any(n.endswith("spot_cutoff") for n in names) and all(
         s.settings.shading == "PER_FRAGMENT" for s in scenes)
@@ -205,13 +229,14 @@ def run(args) -> int:
         print(f"warning: {w}")
 
     # everything is computed before anything is written
+    interrupted = result.code == "interrupted"
     fitted_scenes = list(result.scenes)
-    writes = [(out, fitted_scenes[0])]
-    if len(fitted_scenes) > 1 and (args.scenes or per_view):  # else every view's scene is the first's
-        stem, ext = os.path.splitext(out)
-        writes += [(f"{stem}.view{i}{ext}", s) for i, s in enumerate(fitted_scenes[1:], start=1)]
+    if interrupted:
+        fitted_scenes = [_interrupted_scene(s, result) for s in fitted_scenes]
+    scene_outputs = [path for option, path in outputs if option != "--side-by-side"]
+    writes = list(zip(scene_outputs, fitted_scenes))  # one per view, or the first view's only
     composite = None
-    if side is not None:
+    if side is not None and not interrupted:  # an interrupted fit writes its scene at once
         from ..pipeline import render
 
         rows, scales = [], []
@@ -224,9 +249,16 @@ def run(args) -> int:
         gap = np.ones((2, width, 4), np.float32)
         padded = [np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0)), constant_values=1.0) for r in rows]
         composite = np.concatenate([x for r in padded for x in (r, gap)][:-1], axis=0)
-    for path, s in writes:
-        save_scene(s, path)
-        info(f"fit: wrote the fitted scene {path}")
+    from ..files import atomic_write
+    from ..scene.write import scene_text
+
+    texts = {path: scene_text(s, path) for path, s in writes}
+    atomic_write({path: (lambda f, t=t: f.write(t)) for path, t in texts.items()}, binary=False)  # all or none
+    for path in texts:
+        info(f"fit: wrote the {'best-so-far (interrupted) ' if interrupted else ''}fitted scene {path}")
+    if interrupted:
+        info(f"fit: interrupted after {result.steps} steps" + ("; no side-by-side image" if side else ""))
+        return INTERRUPTED
     if composite is not None:
         from ..io import write_image
 

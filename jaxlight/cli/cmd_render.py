@@ -6,7 +6,16 @@ from __future__ import annotations
 import os
 import time
 
-from .shared import CommandError, add_soft_options, check_folder, info, soft_settings
+from .shared import (
+    CommandError,
+    add_allow_outside,
+    add_soft_options,
+    check_outputs,
+    float32_output,
+    info,
+    load_scene_arg,
+    soft_settings,
+)
 
 
 def add(sub) -> None:
@@ -26,6 +35,7 @@ def add(sub) -> None:
     add_curve_options(p)
     p.add_argument("--timing", action="store_true",
                    help="after the first frame, time a second one (rasterize, then shade and blend)")
+    add_allow_outside(p)
     add_soft_options(p)
     p.set_defaults(func=run)
 
@@ -40,6 +50,18 @@ def add_curve_options(p) -> None:
                        "glReadPixels into an 8-bit buffer gives them)")
 
 
+def check_image_output(output: str, inputs=()) -> None:
+    """CommandError unless ``output`` is a writable image path with a known extension that
+    names none of ``inputs``."""
+    from ..io import WRITE_EXTENSIONS
+
+    check_outputs([("-o", output)], inputs)
+    ext = os.path.splitext(output)[1].lower()
+    if ext not in WRITE_EXTENSIONS:
+        raise CommandError(f"-o {output}: unknown image extension {ext or '(none)'!r}; allowed: "
+                           f"{', '.join(WRITE_EXTENSIONS)}")
+
+
 def render_to(scene, output: str, mode: str, soft, srgb: bool | None, shading: str | None = None,
               timing: bool = False) -> str:
     """Render ``scene`` once to ``output`` atomically (the sRGB curve by format unless
@@ -49,13 +71,16 @@ def render_to(scene, output: str, mode: str, soft, srgb: bool | None, shading: s
     import numpy as np
 
     from ..diagnostics import coverage_message, warn_scene
-    from ..io import WRITE_EXTENSIONS, write_image
+    from ..io import write_image
+    from ..limits import SOFT_FRAGMENTS
     from ..pipeline import rasterize_scene, render
 
-    ext = os.path.splitext(output)[1].lower()
-    if ext not in WRITE_EXTENSIONS:
-        raise CommandError(f"{output}: unknown image extension {ext!r}; allowed: {', '.join(WRITE_EXTENSIONS)}")
-    check_folder(output)
+    check_image_output(output)
+    cam = scene.camera
+    if mode == "soft" and cam.width * cam.height * soft.faces_per_pixel > SOFT_FRAGMENTS:
+        raise CommandError(f"--faces-per-pixel {soft.faces_per_pixel} at {cam.width}x{cam.height}: "
+                           f"{cam.width * cam.height * soft.faces_per_pixel} fragments; allowed: at most "
+                           f"{SOFT_FRAGMENTS} (jaxlight.limits.SOFT_FRAGMENTS)")
     told = warn_scene(scene)
     t0 = time.perf_counter()
     fragments = jax.block_until_ready(rasterize_scene(scene, mode, soft, compact=True))
@@ -69,8 +94,9 @@ def render_to(scene, output: str, mode: str, soft, srgb: bool | None, shading: s
             from ..diagnostics import SceneWarning
 
             warnings.warn(blind, SceneWarning, stacklevel=2)
-    write_image(output, np.asarray(image, np.float32), srgb=srgb)
-    cam = scene.camera
+    ext = os.path.splitext(output)[1].lower()
+    image = float32_output(image, output) if ext in (".npy", ".exr") else np.asarray(image, np.float32)
+    write_image(output, image, srgb=srgb)
     shading = (shading or scene.settings.shading).lower()
     line = (f"{len(scene.mesh.triangles)} triangles at {cam.width}x{cam.height}, {mode} mode, {shading} shading: "
             f"first frame (compile + run) {t1 - t0:.2f} s")
@@ -86,13 +112,14 @@ def render_to(scene, output: str, mode: str, soft, srgb: bool | None, shading: s
 
 
 def run(args) -> int:
-    from ..scene import SceneError, load_scene
-
     soft = soft_settings(args)
-    try:
-        scene = load_scene(args.scene)
-    except SceneError as e:
-        raise CommandError(f"{args.scene}: {e}") from None
+    check_image_output(args.output, [args.scene])
+    read: list[str] = []
+    scene = load_scene_arg(args.scene, args.allow_outside, read)
+    check_image_output(args.output, read)  # and the mesh file
+    if len(scene.mesh.triangles) == 0:
+        raise CommandError(f"{args.scene}: mesh.triangles: the mesh has no triangles; allowed: at least one to render "
+                           "(jaxlight shade lights the vertices of a mesh without any)")
     line = render_to(scene, args.output, args.mode, soft, args.srgb, args.shading, args.timing)
     info(f"render: wrote {args.output}: {line}")
     return 0

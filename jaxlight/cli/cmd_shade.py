@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import time
 
-from .shared import CommandError, info, write_npy
+from .shared import CommandError, add_allow_outside, check_outputs, info, load_scene_arg, write_npy
 
 
 def add(sub) -> None:
@@ -25,28 +25,30 @@ def add(sub) -> None:
         "light_model.color_control SEPARATE_SPECULAR_COLOR with lighting on",
     )
     p.add_argument("--x64", action="store_true", help="compute in float64 (the files stay float32)")
+    add_allow_outside(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     import jax
 
-    outputs = [o for o in (args.output, args.back, args.secondary) if o is not None]
-    if len({os.path.abspath(o) for o in outputs}) != len(outputs):
-        raise CommandError("-o, --back and --secondary must name different files")
+    outputs = [(opt, o) for opt, o in (("-o", args.output), ("--back", args.back), ("--secondary", args.secondary))
+               if o is not None]
+    check_outputs(outputs, [args.scene])
+    for opt, o in outputs:
+        if os.path.splitext(o)[1].lower() != ".npy":
+            raise CommandError(f"{opt} {o}: allowed: a .npy file (float32 N x 4)")
 
     previous_x64 = jax.config.jax_enable_x64
     jax.config.update("jax_enable_x64", bool(args.x64) or previous_x64)
     try:
         from ..features import features_of
-        from ..scene import SceneError, load_scene
         from ..vertex import shade_vertices
 
         t0 = time.perf_counter()
-        try:
-            scene = load_scene(args.scene)
-        except SceneError as e:
-            raise CommandError(f"{args.scene}: {e}") from None
+        read: list[str] = []
+        scene = load_scene_arg(args.scene, args.allow_outside, read)
+        check_outputs(outputs, read)  # and the mesh file
         features = features_of(scene.state)
         if args.secondary is not None and not features.separate_specular:
             why = (

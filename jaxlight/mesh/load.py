@@ -3,9 +3,15 @@ file's normals and vertex colours where it has them."""
 
 from __future__ import annotations
 
+import io
+import os
+
 import numpy as np
 
-from .arrays import _MAX_VERTICES, Mesh, _make, vertex_normals
+from .. import limits
+from ..files import read_regular_file
+from .arrays import Mesh, _make, vertex_normals
+from .headers import declared_counts
 
 MESH_EXTENSIONS = (".obj", ".ply", ".stl", ".glb", ".off")
 
@@ -67,7 +73,7 @@ def _merge_identical(positions, normals, colors, triangles):
     return positions[keep], pick(normals), pick(colors), remap[inverse][triangles]
 
 
-def load_mesh(path, merge_vertices: bool | None = None) -> Mesh:
+def load_mesh(path, merge_vertices: bool | None = None, *, within: str | None = None) -> Mesh:
     """Read an OBJ, PLY, STL, GLB or OFF file with trimesh into a :class:`Mesh`.
 
     * Nothing is reprocessed: trimesh is called with ``process=False`` so vertices are not
@@ -85,19 +91,47 @@ def load_mesh(path, merge_vertices: bool | None = None) -> Mesh:
       Default (None): only for STL, which stores every triangle's corners separately, so that
       the computed normals are smooth rather than per facet.
 
-    Raises ``FileNotFoundError`` for a missing file and ``ValueError`` naming the file for an
-    unsupported extension, an unreadable file or one with no triangles.
-    """
-    from ..io import existing_file
+    * Limits (:mod:`jaxlight.limits`): a regular file (a FIFO or a device is refused without
+      blocking) of at most ``MESH_FILE_BYTES``, read once; at most ``MESH_VERTICES`` vertices
+      and ``MESH_TRIANGLES`` triangles, checked from the file's header or line counts before
+      trimesh parses it and again, over every instance of a geometry, before the arrays are
+      concatenated. trimesh reads the bytes, never the path, so no other file (an OBJ's
+      ``mtllib``, its textures) is opened. ``within``: a folder the opened file must lie in
+      (:func:`jaxlight.files.read_regular_file`).
 
-    path, ext = existing_file(path, "mesh", MESH_EXTENSIONS)
+    Raises ``FileNotFoundError`` for a missing file and ``ValueError`` naming the file for an
+    unsupported extension, an unreadable file, one over the limits or one with no triangles.
+    """
+    path = os.fspath(path)
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in MESH_EXTENSIONS:
+        raise ValueError(
+            f"mesh file {path!r}: unsupported extension {ext or '(none)'!r}; allowed: {', '.join(MESH_EXTENSIONS)}"
+        )
+    try:
+        data = read_regular_file(path, limits.MESH_FILE_BYTES, what=f"mesh file {path!r}", within=within)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"mesh file {path!r} does not exist") from None
+    counts = declared_counts(data, ext)
+    problem = counts and limits.mesh_budget_problem(*counts)
+    if problem:
+        raise ValueError(f"mesh file {path!r}: declares {problem}")
     import trimesh  # imported lazily: it is slow to import and only files need it
 
     try:
-        scene = trimesh.load_scene(path, file_type=ext[1:], process=False)
+        scene = trimesh.load_scene(io.BytesIO(data), file_type=ext[1:], process=False)
     except Exception as e:  # trimesh raises anything from ValueError to IndexError
-        raise ValueError(f"mesh file {path!r}: cannot be read as {ext[1:].upper()}: {e}") from e
+        why = " ".join(str(e).split())  # shortened: it may quote the file's contents
+        why = why if len(why) <= 120 else why[:117] + "..."
+        raise ValueError(f"mesh file {path!r}: cannot be read as {ext[1:].upper()}: {why}") from e
+    del data
 
+    instances = [(node, scene.geometry.get(scene.graph[node][1])) for node in scene.graph.nodes_geometry]
+    instances = [(node, g) for node, g in instances if isinstance(g, trimesh.Trimesh) and len(g.faces)]
+    problem = limits.mesh_budget_problem(sum(len(g.vertices) for _, g in instances),
+                                         sum(len(g.faces) for _, g in instances))
+    if problem:
+        raise ValueError(f"mesh file {path!r}: holds {problem}")
     parts = []
     for node in scene.graph.nodes_geometry:
         transform, name = scene.graph[node]
@@ -141,8 +175,6 @@ def load_mesh(path, merge_vertices: bool | None = None) -> Mesh:
     positions = np.concatenate(positions)
     if not np.all(np.isfinite(positions)):
         raise ValueError(f"mesh file {path!r}: vertex positions contain NaN or infinity")
-    if offset > _MAX_VERTICES:
-        raise ValueError(f"mesh file {path!r}: {offset} vertices exceed the int32 index range")
     return _make(
         positions,
         np.concatenate(normals),

@@ -31,7 +31,8 @@ import numbers
 
 import numpy as np
 
-from .arrays import _MAX_VERTICES, Mesh, _make
+from .. import limits
+from .arrays import Mesh, _make
 
 
 def _grid_triangles(nu: int, nv: int) -> np.ndarray:
@@ -195,12 +196,14 @@ def _size3(path, name, value):
     return tuple(out)
 
 
-# type -> (builder, {parameter: (checker, default)}, vertex count from checked params)
+# type -> (builder, {parameter: (checker, default)}, (vertices, triangles) from checked params,
+#         the parameters the counts grow with)
 PRIMITIVES: dict[str, tuple] = {
     "sphere": (
         _sphere,
         {"radius": (_positive, 1.0), "segments": (_int_at_least(3), 32), "rings": (_int_at_least(2), 16)},
-        lambda q: (q["segments"] + 1) * (q["rings"] + 1),
+        lambda q: ((q["segments"] + 1) * (q["rings"] + 1), 2 * q["segments"] * (q["rings"] - 1)),
+        ("segments", "rings"),
     ),
     "torus": (
         _torus,
@@ -210,7 +213,8 @@ PRIMITIVES: dict[str, tuple] = {
             "segments": (_int_at_least(3), 48),
             "sides": (_int_at_least(3), 24),
         },
-        lambda q: (q["segments"] + 1) * (q["sides"] + 1),
+        lambda q: ((q["segments"] + 1) * (q["sides"] + 1), 2 * q["segments"] * q["sides"]),
+        ("segments", "sides"),
     ),
     "plane": (
         _plane,
@@ -220,9 +224,10 @@ PRIMITIVES: dict[str, tuple] = {
             "segments_x": (_int_at_least(1), 1),
             "segments_y": (_int_at_least(1), 1),
         },
-        lambda q: (q["segments_x"] + 1) * (q["segments_y"] + 1),
+        lambda q: ((q["segments_x"] + 1) * (q["segments_y"] + 1), 2 * q["segments_x"] * q["segments_y"]),
+        ("segments_x", "segments_y"),
     ),
-    "box": (_box, {"size": (_size3, (1.0, 1.0, 1.0))}, lambda q: 24),
+    "box": (_box, {"size": (_size3, (1.0, 1.0, 1.0))}, lambda q: (24, 12), ()),
     "cylinder": (
         _cylinder,
         {
@@ -231,13 +236,14 @@ PRIMITIVES: dict[str, tuple] = {
             "segments": (_int_at_least(3), 32),
             "caps": (_boolean, True),
         },
-        lambda q: 2 * (q["segments"] + 1) + 2 * (q["segments"] + 1),
+        lambda q: (2 * (q["segments"] + 1) + 2 * (q["segments"] + 1), 2 * q["segments"] + 2 * q["segments"]),
+        ("segments",),
     ),
 }
 
 
 def _build(kind: str, params: dict, path: str) -> Mesh:
-    builder, schema, count = PRIMITIVES[kind]
+    builder, schema, count, grows = PRIMITIVES[kind]
     checked = {}
     for name in params:
         if name not in schema:
@@ -246,7 +252,10 @@ def _build(kind: str, params: dict, path: str) -> Mesh:
                 f"allowed: {', '.join(schema)}"
             )
     for name, (check, default) in schema.items():
-        checked[name] = check(path, name, params[name]) if name in params else default
+        value = params.get(name, default)
+        if isinstance(value, limits.TooLongNumber):
+            raise ValueError(f"{path}.{name}: {value.problem()}")
+        checked[name] = check(path, name, value) if name in params else default
     if kind == "torus" and checked["minor_radius"] >= checked["major_radius"]:
         major, minor = checked["major_radius"], checked["minor_radius"]
         if "minor_radius" in params:
@@ -258,9 +267,10 @@ def _build(kind: str, params: dict, path: str) -> Mesh:
             f"{path}.major_radius: got {params['major_radius']!r}; "
             f"allowed: a number > minor_radius (default {minor!r})"
         )
-    n = count(checked)
-    if n > _MAX_VERTICES:
-        raise ValueError(f"{path}: {n} vertices exceed the int32 index range; lower the segment counts")
+    problem = limits.mesh_budget_problem(*count(checked))
+    if problem:  # before anything is allocated
+        given = " and ".join(f"{path}.{g} = {checked[g]}" for g in grows)
+        raise ValueError(f"{given} give {problem}")
     return builder(**checked)
 
 

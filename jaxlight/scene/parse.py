@@ -30,17 +30,24 @@ Choices where ``SCENE_FORMAT.md`` is silent
 * ``shading``: "PER_VERTEX" (default) or "PER_FRAGMENT", a render setting.
 * Enum strings follow the state's rule: ``GL_`` prefix optional, any case, no whitespace.
 * Python input (a dict) may hold numpy arrays wherever the JSON has a list of numbers.
+* Every number must be finite in the working float type (float32 unless ``jax_enable_x64``):
+  ``1e39`` is refused at its field rather than stored as inf. Colours whose products or
+  (with ``clamp_vertex_color`` false) whose sum in the equation would overflow it are
+  refused too, naming the fields (:mod:`.overflow`).
+* ``mesh.file`` must lie in the scene file's folder, symlinks resolved, unless the caller
+  opts in (``allow_outside``); the sizes of everything are bounded by :mod:`jaxlight.limits`
+  (a primitive's vertex and triangle counts before it is built, the viewport's pixels).
 """
 
 from __future__ import annotations
 
-import json
 import os
 from typing import Any
 
 import numpy as np
 
-from .. import transform
+from .. import limits, transform
+from ..files import read_regular_file
 from ..mesh import Mesh, load_mesh, primitive_from_spec
 from .source import source_of
 from ..state import (
@@ -68,6 +75,8 @@ from .pytrees import (
     Scene,
     _float_dtype,
 )
+from .json_text import parse_json_bytes
+from .overflow import check_colour_range, check_distances
 from .readers import (
     SceneError,
     _boolean,
@@ -86,7 +95,7 @@ from .readers import (
     _vector,
 )
 
-MAX_LIGHTS_LIMIT = 1024
+MAX_LIGHTS_LIMIT = limits.LIGHTS
 SINGULAR_CONDITION = 1e12
 
 _TOP_LEVEL = (
@@ -224,6 +233,14 @@ def _viewport(value) -> tuple[int, int]:
     )
 
 
+def _check_pixels(width: int, height: int):
+    if width * height > limits.VIEWPORT_PIXELS:
+        raise SceneError(
+            f"viewport = [{width}, {height}] has {width * height} pixels; allowed: at most "
+            f"{limits.VIEWPORT_PIXELS} (jaxlight.limits.VIEWPORT_PIXELS, e.g. 8192 x 4096)"
+        )
+
+
 def _camera_matrices(value, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     d = _object(value, "camera", _CAMERA_KEYS)
     eye = _vector(_get(d, "eye", (0.0, 0.0, 0.0)), "camera.eye", 3)
@@ -253,7 +270,28 @@ def _check_modelview(m: np.ndarray):
         )
 
 
-def _mesh(value, base_dir: str) -> Mesh:
+def _inside(path: str, folder: str) -> bool:
+    return os.path.commonpath([path, folder]) == folder
+
+
+def _mesh_path(name: str, base_dir: str, allow_outside: bool) -> str:
+    """The path of ``mesh.file``: relative to ``base_dir``; unless ``allow_outside``, its real
+    path (symlinks resolved) must lie inside ``base_dir``'s real path."""
+    path = os.path.join(base_dir, name)
+    if allow_outside:
+        return path
+    real, folder = os.path.realpath(path), os.path.realpath(base_dir)
+    if not _inside(real, folder):
+        escapes = os.path.normpath(name).split(os.sep)[0] == os.pardir
+        how = "an absolute path" if os.path.isabs(name) else ("a relative path" if escapes else "a symlink")
+        raise SceneError(
+            f"mesh.file = {_show(name)}: {how} to {real}, outside the scene's folder {folder}; allowed: a file in "
+            "that folder or below it (opt in with --allow-outside, or load_scene(..., allow_outside=True))"
+        )
+    return path
+
+
+def _mesh(value, base_dir: str, allow_outside: bool = False, files: list | None = None) -> Mesh:
     d = _object(value, "mesh", _MESH_KEYS)
     sources = [k for k in ("file", "primitive") if k in d] + (["positions"] if any(k in d for k in ("positions", "normals", "colors", "triangles")) else [])
     if len(sources) != 1:
@@ -264,11 +302,16 @@ def _mesh(value, base_dir: str) -> Mesh:
         )
     if "file" in d:
         name = _string(d["file"], "mesh.file")
-        path = os.path.join(base_dir, name)
+        if not name or "\0" in name:
+            _fail("mesh.file", name, "is not a file name", "a path relative to the scene's folder")
+        path = _mesh_path(name, base_dir, allow_outside)
+        if files is not None:
+            files.append(path)
         try:
-            return load_mesh(path)
+            return load_mesh(path, within=None if allow_outside else base_dir)
         except (OSError, ValueError) as e:
-            raise SceneError(f"mesh.file = {_show(name)}: {e}") from None
+            message = f"{e.filename}: {e.strerror}" if isinstance(e, OSError) and e.strerror else str(e)
+            raise SceneError(f"mesh.file = {_show(name)}: {message}") from None
     if "primitive" in d:
         try:
             return primitive_from_spec(d["primitive"], "mesh.primitive")
@@ -278,6 +321,11 @@ def _mesh(value, base_dir: str) -> Mesh:
         if key not in d:
             raise SceneError(f"mesh.{key}: missing; allowed: mesh arrays need both mesh.positions and mesh.triangles")
     dtype = _float_dtype()
+    for key, count, limit in (("positions", limits.MESH_VERTICES, "MESH_VERTICES"),
+                              ("triangles", limits.MESH_TRIANGLES, "MESH_TRIANGLES")):
+        rows = len(d[key]) if hasattr(d[key], "__len__") and not isinstance(d[key], (str, dict)) else 0
+        if rows > count:
+            raise SceneError(f"mesh.{key}: {rows} rows; allowed: at most {count} (jaxlight.limits.{limit})")
     positions = _table(d["positions"], "mesh.positions", (3, 4))
     n = len(positions)
     if n == 0:
@@ -291,9 +339,11 @@ def _mesh(value, base_dir: str) -> Mesh:
     return Mesh(positions.astype(dtype), normals.astype(dtype), triangles, colors)
 
 
-def scene_from_dict(data: dict, base_dir: str | os.PathLike | None = None) -> Scene:
+def scene_from_dict(data: dict, base_dir: str | os.PathLike | None = None, *, allow_outside: bool = False,
+                    files: list | None = None) -> Scene:
     """Build a :class:`Scene` from a dict in the scene format. ``mesh.file`` is relative to
-    ``base_dir`` (default: the current directory)."""
+    ``base_dir`` (default: the current directory) and must lie in it, symlinks resolved,
+    unless ``allow_outside``; its path is appended to ``files`` when that is a list."""
     if not isinstance(data, dict):
         raise SceneError(f"the scene is {_kind(data)}; allowed: a JSON object")
     d = _object(data, "", _TOP_LEVEL)
@@ -304,6 +354,7 @@ def scene_from_dict(data: dict, base_dir: str | os.PathLike | None = None) -> Sc
     name = _string(_get(d, "name", ""), "name")
     description = _string(_get(d, "description", ""), "description")
     width, height = _viewport(d["viewport"]) if "viewport" in d else (64, 64)
+    _check_pixels(width, height)
 
     if "camera" in d:
         both = [k for k in ("modelview", "projection") if k in d]
@@ -368,7 +419,9 @@ def scene_from_dict(data: dict, base_dir: str | os.PathLike | None = None) -> Sc
         if key in d:
             settings[key] = _boolean(d[key], key)
 
-    mesh = _mesh(d["mesh"], base_dir)
+    mesh = _mesh(d["mesh"], base_dir, allow_outside, files)
+    check_colour_range(state, mesh.colors, bool(state.clamp_vertex_color))
+    check_distances(state, mesh.positions, modelview)
     return Scene(
         state=state,
         mesh=mesh,
@@ -381,35 +434,28 @@ def scene_from_dict(data: dict, base_dir: str | os.PathLike | None = None) -> Sc
     )
 
 
-def _reject_constant(name: str):
-    raise SceneError(f"{name} is not allowed in a scene file; allowed: finite numbers")
-
-
-def _unique_keys(pairs):
-    out = {}
-    for key, value in pairs:
-        if key in out:
-            raise SceneError(f"{key}: the field is given twice in one object; allowed: each field once")
-        out[key] = value
-    return out
-
-
-def load_scene(source: str | os.PathLike | dict) -> Scene:
+def load_scene(source: str | os.PathLike | dict, *, allow_outside: bool = False, files: list | None = None) -> Scene:
     """Read a scene from a JSON file (path) or from a dict in the same format.
 
     ``mesh.file`` is relative to the scene file's folder (to the current directory for a
-    dict). Raises :class:`SceneError` for anything the format does not allow, and
-    ``OSError`` when the file cannot be read.
+    dict) and must lie inside it once symlinks are resolved (no ``../``, no absolute path
+    elsewhere, no symlink out of it) unless ``allow_outside=True``. The file must be a regular
+    file of at most :data:`jaxlight.limits.SCENE_FILE_BYTES` in UTF-8 (a FIFO or a device is
+    refused without blocking). ``files``: a list to which the paths of the files read are
+    appended (the scene file, then ``mesh.file``). Raises :class:`SceneError` for anything the
+    format does not allow (naming the file or the field), ``FileNotFoundError`` / ``OSError``
+    when the file cannot be read.
     """
     if isinstance(source, dict):
-        return scene_from_dict(source)
+        return scene_from_dict(source, allow_outside=allow_outside, files=files)
     path = os.fspath(source)
-    with open(path, encoding="utf-8") as f:
-        text = f.read()
     try:
-        data = json.loads(text, parse_constant=_reject_constant, object_pairs_hook=_unique_keys)
-    except json.JSONDecodeError as e:
-        raise SceneError(f"{path}: not valid JSON: {e}") from None
-    except SceneError as e:
-        raise SceneError(f"{path}: {e}") from None
-    return scene_from_dict(data, base_dir=os.path.dirname(os.path.abspath(path)))
+        data = read_regular_file(path, limits.SCENE_FILE_BYTES)
+    except ValueError as e:
+        raise SceneError(str(e)) from None
+    if files is not None:
+        files.append(path)
+    parsed = parse_json_bytes(data, path)
+    del data
+    return scene_from_dict(parsed, base_dir=os.path.dirname(os.path.abspath(path)), allow_outside=allow_outside,
+                           files=files)

@@ -11,6 +11,8 @@ from typing import Callable
 import jax
 import numpy as np
 
+from ..limits import TooLongNumber
+
 
 class SceneError(ValueError):
     """An invalid scene: names the field path, the value and what is allowed."""
@@ -25,10 +27,12 @@ def _show(value) -> str:
             text = json.dumps(value, allow_nan=True, default=repr)
         except (TypeError, ValueError):
             text = repr(value)
-    return text if len(text) <= 80 else text[:72] + " ...]"
+    return text if len(text) <= 80 else text[:72] + (" ...]" if text.startswith("[") else " ...")
 
 
 def _kind(value) -> str:
+    if isinstance(value, TooLongNumber):
+        return f"a number too long to read ({value.digits} digits)"
     if isinstance(value, (bool, np.bool_)):
         return "a boolean"
     if isinstance(value, str):
@@ -63,20 +67,41 @@ def _is_number(x) -> bool:
     return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
 
 
+def _too_long(value, path: str, allowed: str):
+    if isinstance(value, TooLongNumber):
+        raise SceneError(f"{path}: {value.problem()}; allowed: {allowed}")
+
+
+def _largest() -> float:
+    """The largest finite value of the dtype scene values are stored in (float32 unless x64)."""
+    return float(np.finfo(np.float64 if jax.config.jax_enable_x64 else np.float32).max)
+
+
 def _number(value, path: str, allowed: str = "a finite number", check: Callable[[float], bool] | None = None) -> float:
     value = _plain(value)
+    _too_long(value, path, allowed)
     if not _is_number(value):
         _fail(path, value, f"is {_kind(value)}", allowed)
-    x = float(value)
+    try:
+        x = float(value)
+    except OverflowError:  # a Python int beyond float64
+        _fail(path, value, "is out of range", allowed)
     if not math.isfinite(x):
         _fail(path, value, "is not finite", allowed)
+    if abs(x) > _largest():
+        _fail(path, value, f"is beyond the range of {_dtype_name()} (|x| <= {_largest():.4g})", allowed)
     if check is not None and not check(x):
         _fail(path, value, "is out of range", allowed)
     return x
 
 
+def _dtype_name() -> str:
+    return "float64" if jax.config.jax_enable_x64 else "float32"
+
+
 def _integer(value, path: str, lo: int, hi: int) -> int:
     allowed = f"an integer in [{lo}, {hi}]"
+    _too_long(value, path, allowed)
     if not isinstance(value, (int, np.integer)) or isinstance(value, (bool, np.bool_)):
         _fail(path, value, f"is {_kind(value)}", allowed)
     if not lo <= int(value) <= hi:
@@ -158,10 +183,7 @@ def _table(value, path: str, widths: tuple[int, ...], rows: int | None = None) -
         ):
             _fail(path, value, f"is an array of dtype {value.dtype} and shape {value.shape}", allowed)
         a = value.astype(np.float64)
-        bad = np.argwhere(~np.isfinite(a))
-        if len(bad):
-            i, j = bad[0]
-            _fail(f"{path}[{i}][{j}]", a[i, j].item(), "is not finite", allowed)
+        _check_table_values(a, path, allowed, a)
         return a
     if not isinstance(value, (list, tuple)):
         _fail(path, value, f"is {_kind(value)}", allowed)
@@ -182,12 +204,28 @@ def _table(value, path: str, widths: tuple[int, ...], rows: int | None = None) -
         if not all(type(x) in _NUMBER_TYPES for x in row):
             for j, x in enumerate(row):
                 _number(x, f"{path}[{i}][{j}]", allowed)
-    a = np.array(value, dtype=np.float64).reshape(len(value), width or widths[0])
+    try:
+        a = np.array(value, dtype=np.float64).reshape(len(value), width or widths[0])
+    except OverflowError:  # a Python int beyond float64: find it
+        for i, row in enumerate(value):
+            for j, x in enumerate(row):
+                _number(x, f"{path}[{i}][{j}]", allowed)
+        raise
+    _check_table_values(a, path, allowed, value)
+    return a
+
+
+def _check_table_values(a: np.ndarray, path: str, allowed: str, given):
+    """SceneError at the first entry of ``a`` that is not finite or beyond the working dtype."""
     bad = np.argwhere(~np.isfinite(a))
     if len(bad):
         i, j = bad[0]
-        _fail(f"{path}[{i}][{j}]", value[i][j], "is not finite", allowed)
-    return a
+        _fail(f"{path}[{i}][{j}]", given[i][j], "is not finite", allowed)
+    big = np.argwhere(np.abs(a) > _largest())
+    if len(big):
+        i, j = big[0]
+        _fail(f"{path}[{i}][{j}]", given[i][j], f"is beyond the range of {_dtype_name()} (|x| <= {_largest():.4g})",
+              allowed)
 
 
 def _indices(value, path: str, n: int) -> np.ndarray:
@@ -213,6 +251,7 @@ def _indices(value, path: str, n: int) -> np.ndarray:
             _fail(f"{path}[{i}]", row, f"has {len(row)} components", "3 vertex indices (GL_TRIANGLES)")
         for j, x in enumerate(row):
             if type(x) is not int or not 0 <= x < n:
+                _too_long(x, f"{path}[{i}][{j}]", allowed)
                 if not isinstance(x, (int, np.integer)) or isinstance(x, (bool, np.bool_)):
                     _fail(f"{path}[{i}][{j}]", x, f"is {_kind(x)}", allowed)
                 if not 0 <= x < n:

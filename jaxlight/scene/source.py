@@ -46,17 +46,23 @@ class MeshSource:
 
     def entry(self, mesh, folder: str | None) -> dict | None:
         """The scene file's ``mesh`` object for this source (a file path relative to
-        ``folder`` where there is one), or None when ``mesh`` is no longer the one loaded."""
+        ``folder`` where there is one), or None when ``mesh`` is no longer the one loaded,
+        or when the file does not lie in ``folder`` or below it: :func:`load_scene` refuses
+        such a reference by default (a scene file may not reach outside its folder), so the
+        arrays are written instead and the saved file reads back on its own."""
         if mesh_digest(mesh) != self.digest:
             return None
         if self.kind == "primitive":
             return {"primitive": json.loads(self.value)}
         path = self.value
         if folder is not None:
+            real, inside = os.path.realpath(self.value), os.path.realpath(folder)
             try:
+                if os.path.commonpath([real, inside]) != inside:
+                    return None
                 path = os.path.relpath(self.value, folder)
-            except ValueError:  # another drive (Windows): keep it absolute
-                pass
+            except ValueError:  # another drive (Windows)
+                return None
         return {"file": path.replace(os.sep, "/")}
 
 

@@ -180,13 +180,19 @@ def _dumps(value, indent: str = "") -> str:
     return compact(value)
 
 
+def scene_text(scene: Scene, path: str | os.PathLike, *, inline_mesh: bool = False) -> str:
+    """The JSON text :func:`save_scene` writes to ``path`` (a mesh file reference relative to
+    its folder)."""
+    try:
+        folder = os.path.dirname(os.path.abspath(os.fspath(path)))
+        return _dumps(scene_to_dict(scene, inline_mesh=inline_mesh, folder=folder)) + "\n"
+    except ValueError as e:  # allow_nan=False: a NaN or infinity in the state or the mesh
+        raise SceneError(f"the scene holds a value JSON cannot represent: {e}") from None
+
+
 def save_scene(scene: Scene, path: str | os.PathLike, *, inline_mesh: bool = False) -> None:
     """Write ``scene`` as a JSON scene file, atomically (see the module docstring for how the
     lights and the mesh are written: a mesh from a file stays a reference to that file,
     relative to ``path``'s folder, unless ``inline_mesh=True`` writes its arrays)."""
-    try:
-        folder = os.path.dirname(os.path.abspath(os.fspath(path)))
-        text = _dumps(scene_to_dict(scene, inline_mesh=inline_mesh, folder=folder)) + "\n"
-    except ValueError as e:  # allow_nan=False: a NaN or infinity in the state or the mesh
-        raise SceneError(f"the scene holds a value JSON cannot represent: {e}") from None
+    text = scene_text(scene, path, inline_mesh=inline_mesh)
     atomic_write({path: lambda f: f.write(text)}, binary=False)
