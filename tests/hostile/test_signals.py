@@ -24,8 +24,8 @@ from jaxlight.scene import load_scene
 ROOT = Path(__file__).resolve().parents[2]
 # enough work that compiling takes seconds: 32 spot lights with attenuation on a sphere
 HEAVY = {"lighting": True, "max_lights": 32, "mesh": {"primitive": {"type": "sphere", "segments": 24, "rings": 12}},
-         "modelview": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, -4], [0, 0, 0, 1]],
-         "lights": [{"enabled": True, "position": [np.cos(i), np.sin(i), 2, 1], "spot_cutoff": 20 + i,
+         "camera": {"eye": [0, 0, 4], "center": [0, 0, 0]}, "viewport": [96, 96],
+         "lights": [{"enabled": True, "position": [np.cos(i), np.sin(i), 3, 1], "spot_cutoff": 20 + i,
                      "spot_exponent": i % 7, "linear_attenuation": 0.1 * i, "specular": [0.5, 0.5, 0.5, 1]}
                     for i in range(32)],
          "material": {"specular": [1, 1, 1, 1], "shininess": 30}}
@@ -80,7 +80,7 @@ def _leftovers(d: Path, inputs):
 @pytest.mark.parametrize("signum, code, word", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")])
 def test_a_signal_while_loading_or_compiling_writes_nothing(tmp_path, signum, code, word):
     (tmp_path / "scene.json").write_text(json.dumps(HEAVY))
-    child = Child(["render", "scene.json", "-o", "out.exr", "--mode", "soft"], tmp_path)
+    child = Child(["render", "scene.json", "-o", "out.exr", "--mode", "soft", "--no-cache"], tmp_path)
     child.wait_for_main()
     time.sleep(1.5)  # importing JAX, reading the scene or compiling
     status, elapsed, err = child.signal_and_wait(signum, timeout=GRACE + 20)
@@ -99,7 +99,7 @@ def test_ctrl_c_while_a_fit_iterates_writes_the_best_fit_so_far(tmp_path):
     (tmp_path / "scene.json").write_text(json.dumps(scene))
     np.save(tmp_path / "t.npy", np.full((24, 24, 4), 0.3, np.float32))
     child = Child(["fit", "scene.json", "--target", "t.npy", "--free", "front.diffuse,front.ambient", "--solver", "adam",
-                   "--max-steps", "1000000", "-o", "fit.json"], tmp_path)
+                   "--max-steps", "1000000", "-o", "fit.json", "--no-cache"], tmp_path)
     end = time.monotonic() + 240
     while time.monotonic() < end and child.p.poll() is None:  # until the progress bar shows some steps
         steps = [int(n) for n in re.findall(rb"(\d+)/1000000", child.err)]
@@ -121,7 +121,7 @@ def test_exit_statuses_of_the_real_command(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT), "JAX_PLATFORMS": "cpu"}
     run = lambda *a: subprocess.run([sys.executable, "-m", "jaxlight.cli", *a], cwd=tmp_path, env=env,  # noqa: E731
                                     capture_output=True, text=True, timeout=120)
-    bad = run("shade", "bad.json", "-o", "o.npy")
+    bad = run("shade", "bad.json", "-o", "o.npy", "--no-cache")
     assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "mesh.primitive.segments = 40000" in bad.stderr
     assert run("--version").returncode == 0
     usage = run("shade")
