@@ -95,7 +95,7 @@ def _numbers(a) -> str:
     return "[" + ", ".join(f"{float(x):.7g}" for x in np.asarray(a).reshape(-1)) + "]"
 
 
-def check_distances(state, positions, modelview) -> None:
+def check_distances(state, positions, modelview, where: str = "mesh.positions") -> None:
     """SceneError naming the light or the vertex that lies farther than EYE_DISTANCE from
     the eye (module docstring). Lights are checked in eye space as the state holds them."""
     for i, light in enumerate(state.lights):
@@ -118,5 +118,5 @@ def check_distances(state, positions, modelview) -> None:
     if len(far):
         k = int(far[0])
         raise SceneError(
-            f"mesh.positions[{k}] = {_numbers(np.asarray(positions)[k])}: the vertex is {r[k]:.3g} from the eye "
+            f"{where}[{k}] = {_numbers(np.asarray(positions)[k])}: the vertex is {r[k]:.3g} from the eye "
             f"after the modelview; allowed: at most {EYE_DISTANCE:.3g} (jaxlight.limits.EYE_DISTANCE)")

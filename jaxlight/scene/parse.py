@@ -421,7 +421,8 @@ def scene_from_dict(data: dict, base_dir: str | os.PathLike | None = None, *, al
 
     mesh = _mesh(d["mesh"], base_dir, allow_outside, files)
     check_colour_range(state, mesh.colors, bool(state.clamp_vertex_color))
-    check_distances(state, mesh.positions, modelview)
+    source = next((k for k in ("file", "primitive") if isinstance(d["mesh"], dict) and k in d["mesh"]), None)
+    check_distances(state, mesh.positions, modelview, f"the vertices of mesh.{source}" if source else "mesh.positions")
     return Scene(
         state=state,
         mesh=mesh,
