@@ -143,8 +143,9 @@ def reciprocal_attenuation(denominator):
 
     The attenuation denominator k_c + k_l d + k_q d² is 0 only when every coefficient that
     matters is 0 (allowed by GL, where it gives inf). It is replaced by the smallest normal
-    float there, so the factor is huge but finite, the clamped colour saturates as in GL, and
-    no ``0 * inf`` NaN can arise. The derivative -1/den² is exact for den above
+    float there, so the factor itself is huge but finite and the clamped colour saturates as
+    in GL (a product of it with a colour can still overflow float32: scene files whose
+    colours could are refused when read, :mod:`jaxlight.scene.overflow`). The derivative -1/den² is exact for den above
     float_max^(-1/4) (2.3e-10 in float32, 8.6e-78 in float64) and capped at sqrt(float_max)
     below that, so that the products and sums it enters downstream stay finite (a clamp's
     zero slope times inf would be NaN).

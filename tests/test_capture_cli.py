@@ -100,3 +100,31 @@ def test_scene_camera_is_ignored_with_a_warning(small, tmp_path, capsys):
     assert sorted(os.listdir(tmp_path)) == ["FITTED.fit.json", "FITTED.json", "FITTED.vertices.npz", "scene.json"]
     v = np.load(tmp_path / "FITTED.vertices.npz")
     assert set(v.files) == {"colors", "stderr", "pixels", "views", "seen"}
+
+
+def test_report_never_replaces_a_photo(small, tmp_path, capsys):
+    """--report DIR pointing at the photos' folder: a report file that would replace a photo
+    (here view 1's photo is named as view 0's report is) is refused before the fit (exit 2,
+    the photo untouched, nothing written)."""
+    import shutil
+
+    from fit.capture.output import report_paths
+
+    folder, info = small
+    capture = tmp_path / "capture"
+    shutil.copytree(folder, capture)
+    transforms = json.loads((capture / "transforms.json").read_text())
+    images = capture / "images"
+    names = [f["file_path"] for f in transforms["frames"]]
+    clash = os.path.basename(report_paths(str(images), names)[0])  # where view 0's report would go
+    second = transforms["frames"][1]
+    os.replace(capture / (second["file_path"] + ".png"), images / clash)
+    second["file_path"] = "images/" + os.path.splitext(clash)[0]
+    (capture / "transforms.json").write_text(json.dumps(transforms))
+    photo = (images / clash).read_bytes()
+    out = str(tmp_path / "FITTED.json")
+    code = main(["fit", str(capture / "scene.json"), "--views", str(capture / "transforms.json"), "--free",
+                 "mesh.colors", "-o", out, "--no-progress", "--report", str(images)])
+    assert code == 2
+    assert "--report names the input file" in capsys.readouterr().err
+    assert (images / clash).read_bytes() == photo and not os.path.exists(out)

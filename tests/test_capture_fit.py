@@ -83,7 +83,7 @@ def test_acceptance_capture_albedo(sphere, capsys):
     assert 0.5 < np.sqrt(np.mean(zs ** 2)) < 2.0, np.sqrt(np.mean(zs ** 2))
     summary = json.load(open(os.path.join(folder, "FITTED.fit.json")))
     assert summary["unseen"] == int((~seen).sum()) and summary["rmse"] < 0.02
-    assert sorted(os.listdir(report)) == ["history.json"] + [f"images_view_{k}.png" for k in range(4)]
+    assert sorted(os.listdir(report)) == ["history.json"] + [f"images_view_{k}_report.png" for k in range(4)]
     printed = capsys.readouterr().out
     assert f"{int((~seen).sum())} of 642 vertices are seen by no photo" in printed or seen.all()
 

@@ -54,7 +54,7 @@ def run(args, *, names: list[str], bounds: dict, init: dict, error) -> int:
     from ..photo import TargetError
     from ..views import gl_cameras, read_views
     from .fitter import fit_capture
-    from .output import outputs_of, write_fitted, write_report
+    from .output import outputs_of, report_paths, write_fitted, write_report
     from .problem import CaptureProblem
     from .targets import load_photos
 
@@ -106,6 +106,12 @@ def run(args, *, names: list[str], bounds: dict, init: dict, error) -> int:
         cams = gl_cameras(views, scene.mesh.positions, planes.get("near"), planes.get("far"))
     except (FitError, TargetError) as e:
         error(str(e))
+    if args.report:  # the report must not replace a photo or a mask it was made from
+        try:
+            check_outputs([("--report", p) for p in report_paths(args.report, [v.name for v in views])],
+                          [p for v in views for p in (v.image, v.mask) if p])
+        except CommandError as e:
+            error(str(e))
     for n in notes:
         _info(n)
     for v, ph in zip(views, photos):

@@ -11,7 +11,7 @@
 * ``FITTED.fit.json``: the globals with their standard errors, the RMSE, the number of
   vertices not seen, timings, the loss history, warnings and notes.
 
-``write_report(folder, result, problem, names)``: per view ``<name>.png``, photo | fit |
+``write_report(folder, result, problem, names)``: per view ``<name>_report.png``, photo | fit |
 ``10 x |photo - fit|`` (the photo and the fit sRGB-encoded for display, the error linear,
 zero outside the weights), and ``history.json`` (the loss per step).
 """
@@ -31,7 +31,7 @@ from jaxlight.scene import scene_to_dict
 
 from ..photo import side_by_side
 
-__all__ = ["write_fitted", "write_report", "outputs_of"]
+__all__ = ["write_fitted", "write_report", "report_paths", "outputs_of"]
 
 
 def outputs_of(path: str) -> tuple[str, str]:
@@ -84,6 +84,19 @@ def _safe(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("_") or "view"
 
 
+def report_paths(folder, names) -> list[str]:
+    """The files :func:`write_report` writes into ``folder``: ``<view>_report.png`` per view
+    (distinct names), then ``history.json``."""
+    out, used = [], set()
+    for name in names:
+        base = _safe(os.path.splitext(name)[0]) + "_report"
+        while base in used:
+            base += "_"
+        used.add(base)
+        out.append(os.path.join(os.fspath(folder), base + ".png"))
+    return out + [os.path.join(os.fspath(folder), "history.json")]
+
+
 def write_report(folder, result, problem, names=None) -> list[str]:
     """Write the report of the module docstring into ``folder`` (created); returns the paths."""
     folder = os.fspath(folder)
@@ -92,19 +105,14 @@ def write_report(folder, result, problem, names=None) -> list[str]:
     import jax.numpy as jnp
 
     colours = jnp.asarray(result.colours, problem.alpha.dtype)
-    written, used = [], set()
-    for k, name in enumerate(names):
+    written = []
+    for k, p in enumerate(report_paths(folder, names)[:-1]):
         img = problem.colours_image(colours, result.u, k)
         photo = problem.photos[k]
         row, _ = side_by_side(photo.image, img[..., :3], problem.weights[k] > 0, scale=10.0)
-        base = _safe(os.path.splitext(name)[0])
-        while base in used:
-            base += "_"
-        used.add(base)
-        p = os.path.join(folder, base + ".png")
         jio.write_image(p, row)
         written.append(p)
-    hist = os.path.join(folder, "history.json")
+    hist = report_paths(folder, names)[-1]
     text = json.dumps(_plain([{"t_s": t, "loss": l, "stage": s} for t, l, s in result.history]), indent=1)
     atomic_write({hist: lambda f: f.write(text.encode())})
     return written + [hist]
