@@ -128,3 +128,26 @@ def test_report_never_replaces_a_photo(small, tmp_path, capsys):
     assert code == 2
     assert "--report names the input file" in capsys.readouterr().err
     assert (images / clash).read_bytes() == photo and not os.path.exists(out)
+
+
+def test_report_folder_is_made_or_must_be_a_folder(small, tmp_path, capsys):
+    """--report names a folder: a missing one is made (with its parents) and filled; a file
+    there is refused before the fit (exit 2, the file untouched, nothing written)."""
+    folder, info = small
+    out = str(tmp_path / "FITTED.json")
+    args = ["fit", info["scene"], "--views", info["transforms"], "--free", "mesh.colors", "-o", out,
+            "--no-progress", "--report"]
+    blocker = tmp_path / "report.txt"
+    blocker.write_text("keep")
+    assert main(args + [str(blocker)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"--report {blocker}: is not a folder" in err, err
+    assert blocker.read_text() == "keep" and not os.path.exists(out)
+    report = tmp_path / "new" / "report"
+    assert main(args + [str(report)]) == 0
+    from fit.capture.output import report_paths
+
+    frames = json.loads(open(info["transforms"]).read())["frames"]
+    expected = report_paths(str(report), [f["file_path"] for f in frames])
+    assert sorted(os.listdir(report)) == sorted(os.path.basename(p) for p in expected)
+    assert all(os.path.getsize(p) > 0 for p in expected)

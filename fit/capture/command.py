@@ -69,6 +69,8 @@ def run(args, *, names: list[str], bounds: dict, init: dict, error) -> int:
         check_outputs([("-o", p) for p in written], [p for p in (args.scene, args.views) if p])
     except CommandError as e:
         error(str(e))
+    if args.report and os.path.lexists(args.report) and not os.path.isdir(args.report):
+        error(f"--report {args.report}: is not a folder; allowed: a folder (made if it does not exist)")
     if args.loss not in ("l2", "huber"):
         error(f"--loss {args.loss}: allowed with --views: l2, huber")
     if args.target:
@@ -106,12 +108,13 @@ def run(args, *, names: list[str], bounds: dict, init: dict, error) -> int:
         cams = gl_cameras(views, scene.mesh.positions, planes.get("near"), planes.get("far"))
     except (FitError, TargetError) as e:
         error(str(e))
-    if args.report:  # the report must not replace a photo or a mask it was made from
-        try:
-            check_outputs([("--report", p) for p in report_paths(args.report, [v.name for v in views])],
-                          [p for v in views for p in (v.image, v.mask) if p])
-        except CommandError as e:
-            error(str(e))
+    if args.report:  # a folder, made if missing; its files must not replace a photo or mask read here
+        if os.path.isdir(args.report):
+            try:
+                check_outputs([("--report", p) for p in report_paths(args.report, [v.name for v in views])],
+                              [p for v in views for p in (v.image, v.mask) if p])
+            except CommandError as e:
+                error(str(e))
     for n in notes:
         _info(n)
     for v, ph in zip(views, photos):
