@@ -120,10 +120,21 @@ from .errors import FitError
 from .params import ALLOWED_NAMES, FreeSet, Param, free
 from .problem import Problem, View
 from .result import Result
-from .solver import solve
 from .photo import Target, TargetError, load_target
 from .cutoff import CutoffResult, fit_cutoff
-from .staged import solve_all, zero_gradient
+
+# the solvers (optimistix, lineax) are imported when first used: a capture fit does not need them
+_LAZY = {"solve": ".solver", "solve_all": ".staged", "zero_gradient": ".staged"}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(_LAZY[name], __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __all__ = ["ALLOWED_NAMES", "FitError", "FreeSet", "Param", "Problem", "Result", "View", "free", "solve",
            "Target", "TargetError", "load_target", "CutoffResult", "fit_cutoff", "solve_all", "zero_gradient"]

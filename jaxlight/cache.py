@@ -19,7 +19,8 @@ Linux and other Unix systems, ``~/Library/Caches/jaxlight/jax`` on macOS,
 trusted (an entry is code that runs): keep the folder private to you, never shared with
 other users. Entries are keyed by the program, the JAX/jaxlib version and the device, so a
 stale entry is never used, only left on disk; there is no size limit (``jaxlight cache
-clear`` empties it).
+clear`` empties it). Beside JAX's entries, ``programs/`` keeps jaxlight's traced and lowered
+programs, so that a warm process skips the tracing too (:mod:`jaxlight.program_cache`).
 """
 
 from __future__ import annotations
@@ -101,40 +102,53 @@ def _entries(folder: Path) -> list[Path]:
     """The files of JAX's cache in ``folder`` (its entries and their access times), nothing else."""
     try:
         return [p for p in folder.iterdir() if p.is_file() and p.name.endswith(_SUFFIXES)]
-    except FileNotFoundError:
+    except (FileNotFoundError, NotADirectoryError):
         return []
+
+
+def _programs(folder: Path) -> list[Path]:
+    """The stored programs of :mod:`jaxlight.program_cache` under ``folder``."""
+    from . import program_cache
+
+    return program_cache.entries(folder / program_cache.SUBFOLDER)
 
 
 @dataclass(frozen=True)
 class CacheInfo:
-    """``folder``, whether it ``exists``, the number of compiled programs (``entries``) and
-    the bytes all of the cache's files take (``size_bytes``)."""
+    """``folder``, whether it ``exists``, the number of compiled programs (``entries``),
+    the number of stored (exported) programs (``programs``, :mod:`jaxlight.program_cache`)
+    and the bytes all of the cache's files take (``size_bytes``)."""
 
     folder: Path
     exists: bool
     entries: int
     size_bytes: int
+    programs: int = 0
 
 
 def cache_info(path: str | os.PathLike | None = None) -> CacheInfo:
     """What the cache in ``path`` (default :func:`cache_dir`) holds. Reads no entry."""
     folder = Path(cache_dir() if path is None else os.fspath(path)).expanduser().absolute()
-    files = _entries(folder)
+    files, programs = _entries(folder), _programs(folder)
     return CacheInfo(folder, folder.is_dir(), sum(p.name.endswith("-cache") for p in files),
-                     sum(p.stat().st_size for p in files))
+                     sum(p.stat().st_size for p in files + programs), len(programs))
 
 
 def clear_cache(path: str | os.PathLike | None = None) -> CacheInfo:
-    """Delete the compiled programs in ``path`` (default :func:`cache_dir`); return what
-    was there. Only JAX's cache files (``*-cache``, ``*-atime``, ``.lockfile``) are
-    removed, so a folder given by mistake loses nothing else; the folder itself is removed
-    when that leaves it empty."""
+    """Delete the compiled and the stored programs in ``path`` (default
+    :func:`cache_dir`); return what was there. Only the cache's own files (JAX's
+    ``*-cache``, ``*-atime``, ``.lockfile``; the ``programs/*.jlxp`` of
+    :mod:`jaxlight.program_cache`) are removed, so a folder given by mistake loses nothing
+    else; a folder is removed when that leaves it empty."""
+    from . import program_cache
+
     before = cache_info(path)
-    for p in _entries(before.folder):
+    for p in _entries(before.folder) + _programs(before.folder):
         p.unlink(missing_ok=True)
     (before.folder / _LOCK).unlink(missing_ok=True)
-    try:
-        before.folder.rmdir()
-    except OSError:  # not empty (other files), or absent
-        pass
+    for folder in (before.folder / program_cache.SUBFOLDER, before.folder):
+        try:
+            folder.rmdir()
+        except OSError:  # not empty (other files), or absent
+            pass
     return before

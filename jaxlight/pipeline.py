@@ -22,10 +22,10 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from . import lighting_cpu, raster, safe, transform
+from . import lighting_cpu, program_cache, raster, safe, transform
 from .features import Features, features_of
 from .per_fragment import light_fragments
-from .xla import top_level_jit
+from .xla import compiler_options, top_level_jit
 from .lighting import Shaded
 from .raster._common import norm_enum
 from .scene import Camera, RenderSettings, Scene
@@ -60,7 +60,8 @@ def facing(clip: Float[Array, "N 4"], triangles, front_face: str = "CCW"):
     return ccw if front_face == "CCW" else ~ccw
 
 
-_clip_positions = jax.jit(transform.clip_positions)  # eagerly: one small program, not one per operation
+def _clip_program(static, projection, modelview, positions):
+    return (transform.clip_positions(projection, modelview, positions),)
 
 
 def _clip_and_cull(scene: Scene):
@@ -68,7 +69,8 @@ def _clip_and_cull(scene: Scene):
     positions = scene.mesh.positions
     if not isinstance(positions, jax.Array):  # host data: converted on the host
         positions = np.asarray(positions, cam.modelview.dtype)
-    clip = _clip_positions(cam.projection, cam.modelview, positions)
+    # eagerly: one small program (kept by the program cache), not one per operation
+    clip, = program_cache.call("clip_positions", _clip_program, None, cam.projection, cam.modelview, positions)
     cull = settings.cull_face_mode if settings.cull_face else None
     return clip, np.asarray(scene.mesh.triangles, np.int32) if not isinstance(scene.mesh.triangles, jax.Array) else scene.mesh.triangles, cull
 
@@ -214,5 +216,17 @@ def render(scene: Scene, mode: Literal["hard", "soft"] = "hard", soft: SoftSetti
         features = features_of(scene.state, keep)
     if fragments is None:
         fragments = rasterize_scene(scene, mode, soft, plan=plan, compact=True)
+    static = (features, scene.settings, mode, soft, shading, renormalize, spot_antialias, lighting_cpu.resolve(evaluation))
+    arrays = (scene.state, scene.mesh, scene.camera, fragments)
+    if program_cache.programs_dir() is not None and not any(
+            isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(arrays)):
+        image, = program_cache.call("render", _render_program, static, *arrays, compiler_options=compiler_options())
+        return image
     return _render(features, scene.state, scene.mesh, scene.camera, scene.settings, fragments, mode, soft, shading,
-                   renormalize, spot_antialias, lighting_cpu.resolve(evaluation))
+                   renormalize, spot_antialias, static[-1])
+
+
+def _render_program(static, state, mesh, camera, fragments):
+    """:func:`_render` as a program of :mod:`jaxlight.program_cache` (a warm start without tracing)."""
+    features, settings, *rest = static
+    return (_render(features, state, mesh, camera, settings, fragments, *rest),)

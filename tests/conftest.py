@@ -58,4 +58,7 @@ def _release_compiled_programs():
     serializing the next one (at a point that moved with the test order)."""
     yield
     jax.clear_caches()
+    from jaxlight import program_cache
+
+    program_cache.clear()
     _gc.collect()

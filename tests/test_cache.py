@@ -42,13 +42,15 @@ def test_info_and_clear_touch_only_the_cache_s_files(tmp_path, capsys):
     for name in ("jit_f-abc-cache", "jit_f-abc-atime", "jit_g-def-cache"):
         (folder / name).write_bytes(b"x" * 100)
     (folder / "notes.txt").write_text("mine")
+    (folder / "programs").mkdir()
+    (folder / "programs" / "render-0123.jlxp").write_bytes(b"z" * 50)  # a stored program (program_cache)
     info = cache.cache_info(folder)
-    assert (info.entries, info.size_bytes, info.exists) == (2, 300, True)
+    assert (info.entries, info.programs, info.size_bytes, info.exists) == (2, 1, 350, True)
     assert main(["cache", "info", "--cache-dir", str(folder)]) == 0
     out = capsys.readouterr().out
-    assert str(folder) in out and "2 compiled programs" in out and "300 bytes" in out
+    assert str(folder) in out and "2 compiled programs and 1 traced programs" in out and "350 bytes" in out
     assert main(["--cache-dir", str(folder), "cache", "clear"]) == 0
-    assert "removed 2 compiled programs" in capsys.readouterr().out
+    assert "removed 2 compiled programs and 1 traced programs" in capsys.readouterr().out
     assert sorted(p.name for p in folder.iterdir()) == ["notes.txt"]  # someone else's file stays
     (folder / "notes.txt").unlink()
     (folder / "jit_h-1-cache").write_bytes(b"y")

@@ -18,7 +18,6 @@ import dataclasses
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from .engine import Engine, Linearization
@@ -48,7 +47,7 @@ def solve_colours(engine: Engine, u, colours0, *, max_iterations: int = 8, tol: 
     """Solve the colours at raw globals ``u`` from ``colours0`` (module docstring).
     ``progress``: a tqdm bar to update, or None."""
     t0 = time.perf_counter() if t0 is None else t0
-    colours = jnp.asarray(colours0, engine.dtype)
+    colours = np.asarray(colours0, engine.dtype)
     history, steps, warnings, iterates = [], [], [], []
     lin = engine.linearize(colours, u)
     loss = None
@@ -65,7 +64,7 @@ def solve_colours(engine: Engine, u, colours0, *, max_iterations: int = 8, tol: 
         steps.append(int(n))
         new = np.clip(np.asarray(colours, np.float64) + dc, 0.0, 1.0)
         moved = float(np.max(np.abs(new - np.asarray(colours, np.float64)), initial=0.0))
-        colours = jnp.asarray(new, engine.dtype)
+        colours = new.astype(engine.dtype)
         iterates.append((time.perf_counter() - t0, new))
         lin = engine.linearize(colours, u)
         loss = engine.loss_of(lin)

@@ -145,7 +145,7 @@ def fit_capture(problem: CaptureProblem, *, loss: str = "l2", loss_scale: float 
     if h is None:
         from .linear import robust_weights
 
-        h = np.asarray(robust_weights(jax.numpy.asarray(r), loss, loss_scale), np.float64)
+        h = np.asarray(robust_weights(np.asarray(lin.r), loss, loss_scale, np), np.float64)
     pixels, views = visibility(problem.corners, problem.weights, problem.num_vertices)
     diag = np.zeros((problem.num_vertices, 3))
     np.add.at(diag, vid.reshape(-1), ((W ** 2) * h[:, None, :]).reshape(-1, 3))

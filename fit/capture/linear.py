@@ -29,7 +29,6 @@ from __future__ import annotations
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import lineax as lx
 from jaxtyping import Array, Float, Int
 
 __all__ = ["SparseJacobian", "NormalMatrix", "assemble", "normal_solve", "robust_weights", "LOSSES"]
@@ -85,12 +84,13 @@ def assemble(J: SparseJacobian, h: Float[Array, "R 3"], slots: Int[Array, "R 3 3
     return NormalMatrix(flat.reshape(n, d, 3), neighbours)
 
 
-def robust_weights(r: Float[Array, "R 3"], loss: str, delta: float) -> Float[Array, "R 3"]:
-    """IRLS row weights: 1 for ``"l2"``, ``min(1, delta / |r|)`` for ``"huber"``."""
+def robust_weights(r: Float[Array, "R 3"], loss: str, delta: float, xp=jnp) -> Float[Array, "R 3"]:
+    """IRLS row weights: 1 for ``"l2"``, ``min(1, delta / |r|)`` for ``"huber"`` (``xp``:
+    ``jax.numpy``, or ``numpy`` on the host)."""
     if loss == "l2":
-        return jnp.ones_like(r)
-    a = jnp.abs(r)
-    return jnp.where(a > delta, delta / jnp.where(a > delta, a, 1.0), 1.0)
+        return xp.ones_like(r)
+    a = xp.abs(r)
+    return xp.where(a > delta, delta / xp.where(a > delta, a, 1.0), 1.0)
 
 
 def normal_solve(matvec, diagonal: Float[Array, "N 3"], rhs: Float[Array, "N 3"], *, rtol: float, max_steps: int):
@@ -104,6 +104,8 @@ def normal_solve(matvec, diagonal: Float[Array, "N 3"], rhs: Float[Array, "N 3"]
     and ``|dz_i| <= atol + rtol |z_i|`` can share ``atol = rtol max |b|``. Channels with
     ``D = 0`` stay 0; a non-finite solution (CG breaking down at its working precision) is
     replaced by 0 and reported (``ok = False``)."""
+    import lineax as lx  # only where a program is traced (a warm start reads them back)
+
     d = diagonal
     seen = d > 1e3 * jnp.finfo(d.dtype).tiny
     s = jnp.where(seen, jax.lax.rsqrt(jnp.where(seen, d, 1.0)), 0.0)

@@ -15,14 +15,15 @@ OpenGL does with lights set right after the view matrix). ``C`` (N, 3) feeds the
 vertex colours (RGB; the alpha keeps its start value), i.e. whatever colour material makes
 of them. Visibility depends on neither C nor u, so each view is rasterized once.
 
-The problem keeps its data as traced arrays (views stacked per image size, padded to whole
-chunks with weight-0 views, sharded over a ``"views"`` mesh axis when several devices
-exist) apart from its static configuration (features, shapes, settings), and compiles one
-program per image size: :meth:`CaptureProblem.linearized`, which returns the residuals,
-the colour Jacobian's non-zeros (:mod:`fit.capture.colouring`) and the Jacobian with
-respect to u, all from one ``jax.linearize`` at the current point (so the [0, 1] clamps of
-vertex and fragment colours are linearised where they are, never crossed by a search
-direction).
+The problem keeps its data as arrays (views stacked per image size, padded to whole chunks
+with weight-0 views, sharded over a ``"views"`` mesh axis when several devices exist) apart
+from its static configuration (:class:`fit.capture.model.ViewModel`: features, shapes,
+settings); the model itself is :mod:`fit.capture.model`, whose
+:func:`~fit.capture.model.linearization` returns the residuals, the colour Jacobian's
+non-zeros (:mod:`fit.capture.colouring`) and the Jacobian with respect to u, all from one
+``jax.linearize`` at the current point (so the [0, 1] clamps of vertex and fragment colours
+are linearised where they are, never crossed by a search direction). The set-up (cameras,
+eye-space lights, stacking) runs in NumPy on the host: no small eager programs.
 """
 
 from __future__ import annotations
@@ -37,26 +38,18 @@ from jaxtyping import Array, Float
 
 import jaxlight
 from jaxlight.mesh import Mesh
+from jaxlight import program_cache
 from jaxlight.raster import RasterPlan
 
 from ..errors import FitError
 from ..params import FreeSet, free
 from .colouring import corner_vertices, vertex_colouring
+from .model import MeshArrays, ViewModel, chunk_residuals, image_program, to_eye, to_eye_host, world_state
 
 __all__ = ["CaptureProblem", "COLOURS", "to_eye"]
 
 COLOURS = "mesh.colors"
 PIXEL_BUDGET = 1 << 21  # pixels per compiled chunk of views (memory of the K + p JVPs)
-
-
-def to_eye(state: jaxlight.LightingState, view: Float[Array, "4 4"]) -> jaxlight.LightingState:
-    """``state`` (lights in world coordinates) with every light carried to eye space by the
-    view matrix: position ``M p``, spot direction ``M[:3, :3] d`` (traceable)."""
-    for i, light in enumerate(state.lights):
-        pos = view @ jnp.asarray(light.position, view.dtype)
-        sd = view[:3, :3] @ jnp.asarray(light.spot_direction, view.dtype)
-        state = state.with_light(i, position=pos, spot_direction=sd)
-    return state
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -104,14 +97,14 @@ class CaptureProblem:
         self.scene, self.names, self.cameras, self.photos = scene, names, list(cameras), list(photos)
         m = scene.mesh
         self.num_vertices = len(m.positions)
-        dtype = jnp.result_type(float)
-        self.positions = jnp.asarray(m.positions, dtype)
-        self.normals = jnp.asarray(m.normals, dtype)
-        self.triangles = jnp.asarray(m.triangles, jnp.int32)
+        dtype = np.dtype(jnp.result_type(float))
+        self.positions = np.asarray(m.positions, dtype)
+        self.normals = np.asarray(m.normals, dtype)
+        self.triangles = np.asarray(m.triangles, np.int32)
         start = np.asarray(m.colors, np.float64) if m.colors is not None else np.broadcast_to(
             np.asarray(state.current_color, np.float64), (self.num_vertices, 4))
         self.colours0 = np.array(start[:, :3])
-        self.alpha = jnp.asarray(start[:, 3], dtype)
+        self.alpha = np.asarray(start[:, 3], dtype)
         if self.free_colours:
             bad = np.argwhere(~((self.colours0 >= 0) & (self.colours0 <= 1)))
             if len(bad):
@@ -133,13 +126,17 @@ class CaptureProblem:
                               "cone's edge box-filtered over one pixel) so that the cutoff has a gradient")
         self.devices = list(jax.devices()) if devices is None else list(devices)
         keep = self.spec.keep if self.spec else ()
-        eye0 = [to_eye(self.world, jnp.asarray(c.modelview, dtype)) for c in cameras]
+        eye0 = [to_eye_host(self.world, np.asarray(c.modelview, dtype)) for c in cameras]
         feats = {jaxlight.features_of(s, keep) for s in eye0}
         if len(feats) != 1:  # pragma: no cover - view matrices do not change what a light is
             raise FitError("CaptureProblem: the views give different lighting keys")
         self.features = feats.pop()
         self.colouring = vertex_colouring(np.asarray(m.triangles), self.num_vertices)
         self.num_classes = int(self.colouring.max()) + 1 if self.free_colours else 0
+        # the classes' indicators (K, N), an argument of the linearisation
+        self.onehot = np.eye(max(self.num_classes, 1), dtype=dtype)[self.colouring][:, :self.num_classes].T.copy()
+        self.mesh_arrays = MeshArrays(*jax.device_put((self.positions, self.normals, self.triangles, self.alpha)))
+        self._world_arrays = None
         self._rasterize(eye0)
 
     # ------------------------------------------------------------------ set-up
@@ -147,7 +144,7 @@ class CaptureProblem:
     def _rasterize(self, eye_states) -> None:
         """Fragments once per view (one rasterizer plan per image size), the weights, the
         corner vertex ids, and the stacked, chunked, possibly sharded data."""
-        mesh = Mesh(np.asarray(self.positions), np.asarray(self.normals), np.asarray(self.triangles),
+        mesh = Mesh(self.positions, self.normals, self.triangles,
                     None if self.scene.mesh.colors is None else np.asarray(self.scene.mesh.colors))
         scenes = [jaxlight.Scene(state=s, mesh=mesh, camera=c, settings=self.settings)
                   for s, c in zip(eye_states, self.cameras)]
@@ -177,7 +174,7 @@ class CaptureProblem:
                 wt = np.where(covered, photo.weight, 0.0).astype(np.float32)
                 uncovered += int(((photo.weight > 0) & ~covered).sum())
                 self.fragments[k], self.weights[k] = fr, wt
-                self.corners[k] = corner_vertices(face, np.asarray(self.triangles))
+                self.corners[k] = corner_vertices(face, self.triangles)
         if uncovered:
             self.notes.append(f"{uncovered} photo pixels inside the masks are not covered by the mesh in the fit's "
                               "rasterization (silhouette misregistration): left out")
@@ -193,23 +190,25 @@ class CaptureProblem:
         n_dev = len(self.devices)
         chunk = self._chunk(width, height, len(ks))
         padded = ks + [-1] * ((-len(ks)) % chunk)
-        dtype = jnp.result_type(float)
+        dtype = np.dtype(jnp.result_type(float))
+        host = {k: jax.tree.map(np.asarray, self.fragments[k]) for k in set(ks)}
         chunks = []
         for s in range(0, len(padded), chunk):
             idx = padded[s:s + chunk]
             real = [k if k >= 0 else ks[-1] for k in idx]
-            mv = np.stack([np.asarray(self.cameras[k].modelview) for k in real])
-            pj = np.stack([np.asarray(self.cameras[k].projection) for k in real])
-            frags = jax.tree.map(lambda *xs: jnp.stack(xs), *[self.fragments[k] for k in real])
+            mv = np.stack([np.asarray(self.cameras[k].modelview, dtype) for k in real])
+            pj = np.stack([np.asarray(self.cameras[k].projection, dtype) for k in real])
+            frags = jax.tree.map(lambda *xs: np.stack(xs), *[host[k] for k in real])
             photo = np.stack([self.photos[k].image[..., :3] for k in real])
             sw = np.stack([np.sqrt(self.weights[k]) if k >= 0 else np.zeros_like(self.weights[ks[-1]])
                            for k in idx])
             photo = np.where(sw[..., None] > 0, photo, 0.0)
-            data = (jnp.asarray(mv, dtype), jnp.asarray(pj, dtype), frags, jnp.asarray(photo, dtype),
-                    jnp.asarray(sw, dtype))
+            data = (mv, pj, frags, photo.astype(dtype), sw.astype(dtype))
             if n_dev > 1:
                 mesh = jax.sharding.Mesh(np.array(self.devices), ("views",))
                 data = jax.device_put(data, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("views")))
+            else:
+                data = jax.device_put(data)
             chunks.append(data)
         return Group(width, height, tuple(padded), chunk, tuple(chunks))
 
@@ -227,69 +226,28 @@ class CaptureProblem:
 
     def world_state(self, u) -> jaxlight.LightingState:
         """The world-frame state at raw ``u`` (traceable)."""
-        return self.world if self.spec is None else self.spec.apply(self.world, self.spec.unpack(u))
+        return world_state(self.params, self.world, u)
 
-    def view_image(self, colours: Float[Array, "N 3"], u, modelview, projection, fragments, width: int,
-                   height: int) -> Float[Array, "H W 4"]:
-        """The rendered (H, W, 4) image of one view (traceable)."""
-        state = to_eye(self.world_state(u), modelview)
-        cols = jnp.concatenate([colours.astype(self.alpha.dtype), self.alpha[:, None]], axis=1)
-        scene = jaxlight.Scene(state=state, mesh=Mesh(self.positions, self.normals, self.triangles, cols),
-                               camera=jaxlight.Camera(modelview=modelview, projection=projection, width=width,
-                                                      height=height), settings=self.settings)
-        return jaxlight.render(scene, "hard", features=self.features, fragments=fragments,
-                               spot_antialias=self.spot_antialias)
+    @property
+    def params(self) -> tuple:
+        """The free globals (:class:`fit.params.Param`), in the raw vector's order."""
+        return self.spec.params if self.spec else ()
+
+    @property
+    def world_arrays(self) -> jaxlight.LightingState:
+        """The world-frame state with its leaves on the device (the programs' argument)."""
+        if self._world_arrays is None:
+            self._world_arrays = jax.device_put(self.world)
+        return self._world_arrays
+
+    def model(self, width: int, height: int) -> ViewModel:
+        """The static configuration of a view of ``width x height``."""
+        return ViewModel(self.features, self.settings, self.spot_antialias, self.params, self.num_classes, width,
+                         height)
 
     def chunk_residuals(self, colours, u, data, width: int, height: int) -> Float[Array, "B H W 3"]:
-        """Weighted residuals of one chunk of views (traceable)."""
-        mv, pj, frags, photo, sw = data
-
-        def one(mv, pj, fr, ph, w):
-            img = self.view_image(colours, u, mv, pj, fr, width, height)[..., :3]
-            return w[..., None] * (img - ph)
-
-        return jax.vmap(one)(mv, pj, frags, photo, sw)
-
-    def linearized_fn(self, width: int, height: int):
-        """``f(colours, u, data) -> (r, colour_jvps, global_jvps)`` for a chunk of views of
-        ``width x height``:
-        the residuals (B, H, W, 3), their JVPs along the K colour classes' indicators
-        (K, B, H, W, 3) and along the p raw globals (p, B, H, W, 3), from one
-        ``jax.linearize`` at ``(colours, u)``."""
-        onehot = jnp.asarray(np.eye(max(self.num_classes, 1))[self.colouring][:, :self.num_classes].T,
-                             self.alpha.dtype)  # (K, N)
-        p = self.num_globals
-
-        def f(colours, u, data):
-            r, jvp = jax.linearize(lambda c, q: self.chunk_residuals(c, q, data, width, height), colours, u)
-            zc, zu = jnp.zeros_like(colours), jnp.zeros_like(u)
-            jc = (jax.vmap(lambda e: jvp(jnp.broadcast_to(e[:, None], colours.shape), zu))(onehot)
-                  if self.num_classes else jnp.zeros((0,) + r.shape, r.dtype))
-            ju = jax.vmap(lambda t: jvp(zc, t))(jnp.eye(p, dtype=u.dtype)) if p else jnp.zeros((0,) + r.shape, r.dtype)
-            return r, jc, ju
-
-        return f
-
-    def linearization_program(self, width: int, height: int):
-        """``prog(colours, u, data, corners, classes) -> (r (R, 3), W (R, 3, 3), ju (R, 3, p))``
-        for a chunk of views of this size: :meth:`linearized_fn` with the class JVPs turned
-        into the colour Jacobian's non-zeros (:meth:`corner_weights`)."""
-        f = self.linearized_fn(width, height)
-
-        def prog(c, q, data, corners, classes):
-            r, jc, ju = f(c, q, data)
-            w = self.corner_weights(jc, corners, classes) if self.num_classes else jnp.zeros(r.shape[:-1] + (3, 3),
-                                                                                             r.dtype)
-            return r.reshape(-1, 3), w.reshape(-1, 3, 3), jnp.moveaxis(ju, 0, -1).reshape(r.size // 3, 3, ju.shape[0])
-
-        return prog
-
-    def corner_weights(self, jc: Float[Array, "K B H W 3"], corners: Array, classes: Array) -> Array:
-        """The colour Jacobian's non-zeros ``(B, H, W, 3 corners, 3 channels)`` from the class
-        JVPs: corner k of pixel p takes the JVP of its vertex's class (traceable)."""
-        cls = classes[corners]  # (B, H, W, 3)
-        jt = jnp.moveaxis(jc, 0, -2)  # (B, H, W, K, 3)
-        return jnp.take_along_axis(jt, cls[..., None], axis=-2)  # (B, H, W, 3, 3)
+        """Weighted residuals of one chunk of views (traceable): :func:`fit.capture.model.chunk_residuals`."""
+        return chunk_residuals(self.model(width, height), self.mesh_arrays, self.world_arrays, colours, u, data)
 
     def chunk_corners(self, group: Group, s: int) -> np.ndarray:
         """Corner vertex ids (B, H, W, 3) of chunk ``s`` of ``group`` (0 for padding views)."""
@@ -299,11 +257,12 @@ class CaptureProblem:
     def colours_image(self, colours, u, k: int) -> np.ndarray:
         """View k's rendered image (H, W, 4) at the solution (concrete)."""
         c = self.cameras[k]
-        if not hasattr(self, "_image_fn"):
-            self._image_fn = jax.jit(self.view_image, static_argnums=(5, 6))
-        return np.asarray(self._image_fn(
-            jnp.asarray(colours, self.alpha.dtype), jnp.asarray(u, self.alpha.dtype), jnp.asarray(c.modelview),
-            jnp.asarray(c.projection), self.fragments[k], c.width, c.height))
+        dtype = self.alpha.dtype
+        image, = program_cache.call(
+            "capture.image", image_program, self.model(c.width, c.height), self.mesh_arrays, self.world_arrays,
+            np.asarray(colours, dtype), np.asarray(u, dtype), np.asarray(c.modelview, dtype),
+            np.asarray(c.projection, dtype), self.fragments[k])
+        return np.asarray(image)
 
 
 def _check_colours_reach_image(state: jaxlight.LightingState) -> None:

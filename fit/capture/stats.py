@@ -23,6 +23,8 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import scipy.linalg
 import scipy.linalg.lapack
@@ -100,9 +102,20 @@ def colour_variances(W: np.ndarray, vid: np.ndarray, h: np.ndarray, num_vertices
     """diag(A_c^-1) (N, 3) for the determined vertex channels ``determined`` (N, 3) bool,
     inf elsewhere (module docstring); multiply by sigma^2 for variances."""
     out = np.full((num_vertices, 3), np.inf)
-    for c in range(3):
-        A = _normal_matrix(W, vid, h, c, num_vertices)
-        idx = np.flatnonzero(determined[:, c])
-        if len(idx):
-            out[idx, c] = _inverse_diagonal(A[idx][:, idx])
+    with _one_blas_thread():
+        for c in range(3):
+            A = _normal_matrix(W, vid, h, c, num_vertices)
+            idx = np.flatnonzero(determined[:, c])
+            if len(idx):
+                out[idx, c] = _inverse_diagonal(A[idx][:, idx])
     return out
+
+
+def _one_blas_thread():
+    """BLAS on one thread: the factorisations here are small, and BLAS's threads only wait
+    on each other for cores that XLA's threads (and other processes) hold."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - a dependency; without it BLAS keeps its threads
+        return contextlib.nullcontext()
+    return threadpool_limits(1, user_api="blas")

@@ -32,7 +32,6 @@ import time
 
 import jax
 import numpy as np
-import scipy.optimize
 
 from .albedo import solve_colours
 from .engine import Engine
@@ -101,6 +100,8 @@ def solve_joint(engine: Engine, *, search_evaluations: int = 200, lm_steps: int 
         if progress is not None:
             progress.set_postfix(stage="search", loss=f"{best['loss']:.4e}")
         return loss
+
+    import scipy.optimize  # only for a fit with free globals
 
     u0 = np.asarray(prob.u0, np.float64)
     f0 = reduced(u0)

@@ -30,13 +30,17 @@ def run(args) -> int:
     folder = getattr(args, "cache_dir", None)
     if args.action == "clear":
         was = cache.clear_cache(folder)
-        print(f"{PROG} cache: cleared {was.folder}: removed {was.entries} compiled programs ({_size(was.size_bytes)})")
+        stored = f" and {was.programs} traced programs" if was.programs else ""
+        print(f"{PROG} cache: cleared {was.folder}: removed {was.entries} compiled programs{stored} "
+              f"({_size(was.size_bytes)})")
         return 0
     info = cache.cache_info(folder)
     if getattr(args, "no_cache", False) or cache.disabled_by_env():
         state = "off (--no-cache)" if getattr(args, "no_cache", False) else f"off ({cache.ENV_SWITCH}=0)"
     else:
         state = "on"
-    held = f"{info.entries} compiled programs, {_size(info.size_bytes)}" if info.exists else "empty (no folder yet)"
+    stored = f" and {info.programs} traced programs" if info.programs else ""
+    held = (f"{info.entries} compiled programs{stored}, {_size(info.size_bytes)}" if info.exists
+            else "empty (no folder yet)")
     print(f"{PROG} cache: {info.folder}: {held}; the command line's cache is {state}")
     return 0

@@ -9,6 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from .. import program_cache
+
 from ._common import (
     bary_soa,
     Capacity,
@@ -261,15 +263,27 @@ def rasterize(
         else:
             plan = plan_rasterize(clip, triangles, width, height, cull=cull, front_face=front_face,
                                   tile_size=tile_size)
-    clip = jnp.asarray(clip)
-    triangles = jnp.asarray(triangles, jnp.int32)
-    _check_inputs(clip, triangles, width, height)
     flags = face_flags(cull, front_face)
-    # Called eagerly, the capacities are checked here on the host, so the compiled kernel has
-    # no host callback and goes to JAX's persistent compilation cache; traced, on the device.
     traced = is_traced(clip, triangles)
-    fragments, overflow = _rasterize_kernel(clip, triangles, int(width), int(height), flags, bool(depth_test),
-                                            plan, traced)
-    if not traced:
-        raise_on_overflow(overflow, _capacities(plan))
-    return fragments
+    if traced:  # the capacities are checked on the device (a host callback)
+        clip = jnp.asarray(clip)
+        triangles = jnp.asarray(triangles, jnp.int32)
+        _check_inputs(clip, triangles, width, height)
+        fragments, _ = _rasterize_kernel(clip, triangles, int(width), int(height), flags, bool(depth_test), plan, True)
+        return fragments
+    # Called eagerly, the capacities are checked here on the host, so the compiled kernel has
+    # no host callback and goes to JAX's persistent compilation cache (and the program cache).
+    clip = clip if isinstance(clip, jax.Array) else np.asarray(clip)
+    triangles = triangles.astype(jnp.int32) if isinstance(triangles, jax.Array) else np.asarray(triangles, np.int32)
+    _check_inputs(clip, triangles, width, height)
+    face_id, bary, depth, front, tris, overflow = program_cache.call(
+        "rasterize", _kernel_program, (int(width), int(height), bool(depth_test), plan), clip, triangles, flags)
+    raise_on_overflow(overflow, _capacities(plan))
+    return Fragments(face_id=face_id, bary=bary, depth=depth, front_facing=front, triangles=tris)
+
+
+def _kernel_program(static, clip, triangles, flags):
+    """:func:`_rasterize_kernel` as a program of :mod:`jaxlight.program_cache` (flat outputs)."""
+    width, height, depth_test, plan = static
+    fr, overflow = _rasterize_kernel(clip, triangles, width, height, flags, depth_test, plan, False)
+    return fr.face_id, fr.bary, fr.depth, fr.front_facing, fr.triangles, overflow
