@@ -32,6 +32,7 @@ so tests can call it in-process and share JAX's compilation cache.
 from __future__ import annotations
 
 import argparse
+import atexit
 import os
 import signal
 import sys
@@ -67,7 +68,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     Run as the command (``argv`` None), a signal ends the process at once with its status
     (:mod:`.signals`; ``os._exit`` after flushing also when the status comes back here: XLA
     may still be compiling in its own threads, and tearing the interpreter down under them
-    can crash it, SIGSEGV instead of 130). In-process, signals raise."""
+    can crash it, SIGSEGV instead of 130), and so does the end of every command (after the
+    exit handlers: :func:`_end`). In-process, signals raise and the status is returned."""
     with handled(PROG, hard_exit=argv is None) as signals:
         try:
             status = _dispatch(argv, signals)
@@ -75,11 +77,23 @@ def main(argv: Sequence[str] | None = None) -> int:
             if os.environ.get("JAXLIGHT_TRACEBACK"):
                 raise
             status = _signalled(signals) or INTERRUPTED
-    if argv is None and status in (INTERRUPTED, TERMINATED):
-        for stream in (sys.stdout, sys.stderr):
-            stream.flush()
-        os._exit(status)
+    if argv is None:
+        _end(status)
     return status
+
+
+def _end(status: int) -> None:
+    """End the command's process without tearing the interpreter down: finalizing JAX's
+    runtime and the thousand modules a command loads takes half a second (the outputs are
+    written and closed by then). The exit handlers run first, except after a signal."""
+    if status not in (INTERRUPTED, TERMINATED):
+        atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing more can be said
+            pass
+    os._exit(status)
 
 
 def _dispatch(argv: Sequence[str] | None, signals) -> int:
