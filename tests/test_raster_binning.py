@@ -165,3 +165,24 @@ def test_class_tile_counts_are_quarter_octaves():
     assert all(t < 1.25 * n for n, t in zip(range(65, 5000), counts[64:]))
     octave = {t: 1 << (t.bit_length() - 1) for t in counts[64:]}  # the power of two at or below t
     assert all(4 * t % p == 0 and 4 * t // p in (4, 5, 6, 7) for t, p in octave.items())
+
+
+def test_a_single_class_plan_gives_the_same_fragments():
+    """``RasterPlan.single_class`` (one tile kernel, for a draw call rasterized once) holds the
+    same draw call and covers the same pixels as the measured plan's classes."""
+    import jaxlight as jl
+
+    scene = jl.scene_from_dict({"viewport": [32, 32], "camera": {"eye": [0, 0, 3], "center": [0, 0, 0], "fovy": 45,
+                                                                "near": 0.5, "far": 10},
+                                "mesh": {"primitive": {"type": "sphere", "segments": 16, "rings": 8}}})
+    plan = jl.plan_scene(scene)
+    assert len(plan.classes) > 1
+    one = plan.single_class()
+    assert one.classes == ((plan.max_faces_per_tile, plan.tiles_capacity),)
+    assert (one.pair_capacity, one.clip_capacity, one.tile_size) == (plan.pair_capacity, plan.clip_capacity,
+                                                                     plan.tile_size)
+    assert one.single_class() is one
+    a, b = jl.rasterize_scene(scene, plan=plan), jl.rasterize_scene(scene, plan=one)
+    assert int((np.asarray(a.face_id) >= 0).sum()) > 100
+    for x, y in zip((a.face_id, a.bary, a.depth, a.front_facing), (b.face_id, b.bary, b.depth, b.front_facing)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

@@ -39,7 +39,6 @@ from jaxtyping import Array, Float
 import jaxlight
 from jaxlight.mesh import Mesh
 from jaxlight import program_cache
-from jaxlight.raster import RasterPlan
 
 from ..errors import FitError
 from ..params import FreeSet, free
@@ -158,11 +157,7 @@ class CaptureProblem:
             for k in ks:
                 p = jaxlight.plan_scene(scenes[k])
                 plan = p if plan is None else plan.union(p)
-            # visibility is computed once: one class of tiles (the fullest tile's capacity for
-            # all) compiles about twice faster than the plan's few classes, and runs once
-            plan = RasterPlan(tile_size=plan.tile_size, pair_capacity=plan.pair_capacity,
-                              clip_capacity=plan.clip_capacity,
-                              classes=((plan.max_faces_per_tile, plan.tiles_capacity),) if plan.classes else ())
+            plan = plan.single_class()  # visibility is computed once: one tile kernel to compile
             for k in ks:
                 photo = self.photos[k]
                 if photo.image.shape[:2] != (h, w):

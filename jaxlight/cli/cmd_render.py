@@ -73,7 +73,7 @@ def render_to(scene, output: str, mode: str, soft, srgb: bool | None, shading: s
     from ..diagnostics import coverage_message, warn_scene
     from ..io import write_image
     from ..limits import SOFT_FRAGMENTS
-    from ..pipeline import rasterize_scene, render
+    from ..pipeline import plan_scene, rasterize_scene, render
 
     check_image_output(output)
     cam = scene.camera
@@ -83,7 +83,10 @@ def render_to(scene, output: str, mode: str, soft, srgb: bool | None, shading: s
                            f"{SOFT_FRAGMENTS} (jaxlight.limits.SOFT_FRAGMENTS)")
     told = warn_scene(scene)
     t0 = time.perf_counter()
-    fragments = jax.block_until_ready(rasterize_scene(scene, mode, soft, compact=True))
+    # one frame: the rasterizer's tiles in one class, one tile kernel to compile (--timing
+    # measures the frames after the first, with the measured plan's classes)
+    plan = plan_scene(scene).single_class() if mode == "hard" and not timing else None
+    fragments = jax.block_until_ready(rasterize_scene(scene, mode, soft, plan=plan, compact=True))
     image = jax.block_until_ready(render(scene, mode, soft, fragments=fragments, shading=shading))
     t1 = time.perf_counter()
     if not any(line.startswith("the camera sees nothing") for line in told):

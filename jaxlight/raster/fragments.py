@@ -160,6 +160,15 @@ class RasterPlan:
     def tiles_capacity(self) -> int:
         return sum(t for _, t in self.classes)
 
+    def single_class(self) -> "RasterPlan":
+        """The same capacities with every tile in one class of the fullest tile's size: one
+        tile kernel for XLA to compile instead of one per class (about half the compile time
+        at 256x256), each tile then evaluating the most candidates. For a draw call that is
+        rasterized once."""
+        if len(self.classes) <= 1:
+            return self
+        return dataclasses.replace(self, classes=((self.max_faces_per_tile, self.tiles_capacity),))
+
     def union(self, other: "RasterPlan") -> "RasterPlan":
         """A plan at least as large as both (same tile size): grow, never shrink."""
         if other.tile_size != self.tile_size:
