@@ -6,7 +6,7 @@ look the compiled code up: seconds for a capture fit's linearisation. :func:`cal
 lowered program itself, exported with :func:`jax.export.export`, in ``programs/`` inside the
 compilation cache folder; a later process reads it back (:func:`jax.export.deserialize`) and
 calls it, and its compilation then hits JAX's cache. Without a compilation cache (JAX's is
-off, or has no folder) :func:`call` is a plain ``jax.jit``.
+off, or has no folder) and where JAX has several devices, :func:`call` is a plain ``jax.jit``.
 
     out = program_cache.call("render", _render_flat, static, state, mesh)   # fun(static, *args)
 
@@ -240,7 +240,9 @@ def prepare(name: str, fun: Callable, static, *args, compiler_options: dict | No
     avals = tuple(_aval(x) for x in leaves)
     traced = any(isinstance(x, jax.core.Tracer) for x in leaves)
     folder = None if traced else programs_dir()
-    if folder is not None and not (_single_device(leaves) and _serializable()):
+    # an exported program's results are committed to its device: with several devices they
+    # would no longer combine with arrays elsewhere, so there the plain jit is kept
+    if folder is not None and not (jax.device_count() == 1 and _single_device(leaves) and _serializable()):
         folder = None
     options = tuple(sorted((compiler_options or {}).items()))
     # the static value's canonical text, not the value: dataclass fields with compare=False count too
