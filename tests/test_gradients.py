@@ -77,7 +77,7 @@ def _check(state, P, N, C, modelview=None, color_material=None, eps=1e-6, rtol=1
     rng = np.random.default_rng(7)
     weights = [jnp.asarray(rng.uniform(0.5, 1.5, size=(len(P), 4))) for _ in range(4)]
     modelview = jnp.eye(4) if modelview is None else jnp.asarray(modelview)
-    loss = loss_fn(features, unravel, weights, evaluation)
+    loss = jax.jit(loss_fn(features, unravel, weights, evaluation))  # one program for the many evaluations
     args = (modelview, jnp.asarray(P), jnp.asarray(N), jnp.asarray(C))
     grads = jax.grad(loss, argnums=(0, 1, 2, 3, 4))(flat, *args)
     fd_state = central_differences(lambda x: float(loss(jnp.asarray(x), *args)), flat, eps)

@@ -42,11 +42,13 @@ def _both(scene: dict):
         return f
 
     out = {e: (_shade_vertices(features, *args, evaluation=e),
-               jax.grad(loss(e), argnums=(0, 1, 2, 3))(*args)) for e in ("reference", "cpu")}
+               jax.jit(jax.grad(loss(e), argnums=(0, 1, 2, 3)))(*args)) for e in ("reference", "cpu")}
     return out["reference"], out["cpu"]
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# 12 scenes: each compiles four float64 programs (values and gradients, both evaluations);
+# test_lighting holds the default evaluation to the NumPy reference on many more
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(random_scene())
 def test_random_scenes_cpu_evaluation_equals_reference_values_and_gradients(scene):
     ref, cpu = _both(scene)
@@ -198,6 +200,7 @@ def test_one_light_derivative_in_blocks_equals_one_pass(clamp):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-13)
     np.testing.assert_allclose(t_blocks, t_one, rtol=1e-12)
     if not clamp:  # (clamped, an alpha of exactly 1 has the one-sided slope 1: documented)
-        fd = central_differences(lambda x: float(loss(jnp.asarray(x), V, n)), flat, 1e-6)
+        value = jax.jit(lambda x: loss(x, V, n))  # one compiled program, not an op-by-op pass per point
+        fd = central_differences(lambda x: float(value(jnp.asarray(x))), flat, 1e-6)
         np.testing.assert_allclose(g_blocks[0], fd, rtol=1e-6, atol=1e-8)
     assert all(np.all(np.isfinite(np.asarray(g))) for g in g_blocks)
