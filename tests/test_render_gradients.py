@@ -170,6 +170,24 @@ def test_jit_and_vmap_of_render(x64, mode):
     assert float(jnp.ptp(batched[0][..., 0])) > 0.1  # a lit sphere, not a blank image
 
 
+@pytest.mark.parametrize("mode", ["hard", "soft"])
+def test_jit_of_grad_with_the_geometry_closed_over(x64, mode):
+    """``jax.jit(jax.grad(...))`` of a render whose scene is closed over (the geometry
+    concrete, only the material traced): the concrete geometry is rasterized while the jit
+    traces (a measured plan, no worst case), and the image and gradient equal the eager ones."""
+    scene = make_scene()
+    where = WHERE["front.diffuse"]
+
+    def loss(d):
+        return jnp.sum(jl.render(eqx.tree_at(where, scene, d), mode, SOFT)[..., :3] ** 2)
+
+    d = where(scene)
+    np.testing.assert_allclose(jax.jit(loss)(d), loss(d), rtol=1e-12)
+    g = jax.jit(jax.grad(loss))(d)
+    np.testing.assert_allclose(g, jax.grad(loss)(d), rtol=1e-10, atol=1e-12)
+    assert np.all(np.asarray(g)[:3] != 0)
+
+
 def test_whole_scene_filter_jit_does_not_recompile_for_a_new_name(x64):
     """The scene's name and description are text, not static configuration: renaming a scene
     neither changes the image nor compiles the render again."""

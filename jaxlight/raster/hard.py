@@ -98,24 +98,25 @@ def plan_rasterize(
             "plan_rasterize needs concrete arrays (it measures the geometry); call it outside "
             "jax.jit and pass plan=... to rasterize"
         )
-    cull, front_face = _norm_args(cull, front_face)
-    clip = jnp.asarray(clip, jnp.float32)
-    triangles = jnp.asarray(triangles, jnp.int32)
-    _check_inputs(clip, triangles, width, height)
-    # without faces to clip, the counts are bounded on the host: no counting program to compile
-    host = count_tiles_on_host(clip, triangles, width, height, tile_size, cull_front=cull in ("FRONT", "FRONT_AND_BACK"),
-                               cull_back=cull in ("BACK", "FRONT_AND_BACK"), ccw_front=front_face == "CCW")
-    if host is not None:
-        counts, total = host
-        return plan_from_counts(counts, total, 0, tile_size, min_faces_per_tile=min_faces_per_tile, margin=margin)
-    n_clip = int(_count_clipped(clip, triangles))
-    ccap = 0 if n_clip == 0 else 1 << max(0, int(np.ceil(n_clip * margin)) - 1).bit_length()
-    flags = face_flags(cull, front_face)
-    counts, total, _ = _count_tiles(clip, triangles, width, height, flags, tile_size, ccap)
-    return plan_from_counts(
-        np.asarray(counts), int(total), n_clip, tile_size,
-        min_faces_per_tile=min_faces_per_tile, margin=margin,
-    )
+    with jax.ensure_compile_time_eval():  # concrete inputs are measured now, also inside a jit being traced
+        cull, front_face = _norm_args(cull, front_face)
+        clip = jnp.asarray(clip, jnp.float32)
+        triangles = jnp.asarray(triangles, jnp.int32)
+        _check_inputs(clip, triangles, width, height)
+        # without faces to clip, the counts are bounded on the host: no counting program to compile
+        host = count_tiles_on_host(clip, triangles, width, height, tile_size, cull_front=cull in ("FRONT", "FRONT_AND_BACK"),
+                                   cull_back=cull in ("BACK", "FRONT_AND_BACK"), ccw_front=front_face == "CCW")
+        if host is not None:
+            counts, total = host
+            return plan_from_counts(counts, total, 0, tile_size, min_faces_per_tile=min_faces_per_tile, margin=margin)
+        n_clip = int(_count_clipped(clip, triangles))
+        ccap = 0 if n_clip == 0 else 1 << max(0, int(np.ceil(n_clip * margin)) - 1).bit_length()
+        flags = face_flags(cull, front_face)
+        counts, total, _ = _count_tiles(clip, triangles, width, height, flags, tile_size, ccap)
+        return plan_from_counts(
+            np.asarray(counts), int(total), n_clip, tile_size,
+            min_faces_per_tile=min_faces_per_tile, margin=margin,
+        )
 
 
 # --------------------------------------------------------------------------- kernel
@@ -273,12 +274,14 @@ def rasterize(
         return fragments
     # Called eagerly, the capacities are checked here on the host, so the compiled kernel has
     # no host callback and goes to JAX's persistent compilation cache (and the program cache).
-    clip = clip if isinstance(clip, jax.Array) else np.asarray(clip)
-    triangles = triangles.astype(jnp.int32) if isinstance(triangles, jax.Array) else np.asarray(triangles, np.int32)
-    _check_inputs(clip, triangles, width, height)
-    face_id, bary, depth, front, tris, overflow = program_cache.call(
-        "rasterize", _kernel_program, (int(width), int(height), bool(depth_test), plan), clip, triangles, flags)
-    raise_on_overflow(overflow, _capacities(plan))
+    # concrete inputs are rasterized now, also inside a jit being traced (their result is its constant)
+    with jax.ensure_compile_time_eval():
+        clip = clip if isinstance(clip, jax.Array) else np.asarray(clip)
+        triangles = triangles.astype(jnp.int32) if isinstance(triangles, jax.Array) else np.asarray(triangles, np.int32)
+        _check_inputs(clip, triangles, width, height)
+        face_id, bary, depth, front, tris, overflow = program_cache.call(
+            "rasterize", _kernel_program, (int(width), int(height), bool(depth_test), plan), clip, triangles, flags)
+        raise_on_overflow(overflow, _capacities(plan))
     return Fragments(face_id=face_id, bary=bary, depth=depth, front_facing=front, triangles=tris)
 
 

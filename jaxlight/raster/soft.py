@@ -21,6 +21,7 @@ arrays stay in cache.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 
@@ -171,13 +172,14 @@ def plan_rasterize_soft(
     cull = norm_enum(cull, CULL_MODES, "cull", allow_none=True)
     front_face = norm_enum(front_face, FRONT_FACES, "front_face")
     blur_radius = _resolve_blur(sigma, blur_radius)
-    counts, total = _count_soft(
-        jnp.asarray(clip, jnp.float32), jnp.asarray(triangles, jnp.int32), width, height,
-        jnp.asarray(blur_radius, jnp.float32), face_flags(cull, front_face), tile_size,
-    )
-    return plan_from_counts(
-        np.asarray(counts), int(total), 0, tile_size, min_faces_per_tile=min_faces_per_tile, margin=margin
-    )
+    with jax.ensure_compile_time_eval():  # concrete inputs are measured now, also inside a jit being traced
+        counts, total = _count_soft(
+            jnp.asarray(clip, jnp.float32), jnp.asarray(triangles, jnp.int32), width, height,
+            jnp.asarray(blur_radius, jnp.float32), face_flags(cull, front_face), tile_size,
+        )
+        return plan_from_counts(
+            np.asarray(counts), int(total), 0, tile_size, min_faces_per_tile=min_faces_per_tile, margin=margin
+        )
 
 
 def _capacities(plan: RasterPlan) -> tuple[Capacity, ...]:
@@ -310,10 +312,13 @@ def rasterize_soft(
             front_face=front_face, tile_size=tile_size,
         )
     traced = is_traced(clip, triangles, blur_radius)  # eager: checked on the host (see rasterize)
-    fragments, overflow = _soft_kernel(
-        jnp.asarray(clip), jnp.asarray(triangles, jnp.int32), int(width), int(height), K,
-        jnp.asarray(blur_radius, jnp.float32), face_flags(cull, front_face), plan, traced, bool(compact), CHUNK_ROWS,
-    )
-    if not traced:
-        raise_on_overflow(overflow, _capacities(plan))
+    # concrete inputs are rasterized now, also inside a jit being traced (their result is its constant)
+    with contextlib.nullcontext() if traced else jax.ensure_compile_time_eval():
+        fragments, overflow = _soft_kernel(
+            jnp.asarray(clip), jnp.asarray(triangles, jnp.int32), int(width), int(height), K,
+            jnp.asarray(blur_radius, jnp.float32), face_flags(cull, front_face), plan, traced, bool(compact),
+            CHUNK_ROWS,
+        )
+        if not traced:
+            raise_on_overflow(overflow, _capacities(plan))
     return fragments
