@@ -62,7 +62,7 @@ def image_errors(img: np.ndarray, ref: np.ndarray) -> dict:
 
 
 def bench_images(size: str) -> dict:
-    import jax
+    import equinox as eqx
 
     import jaxlight as jl
     from .sphere_scene import scene_dict
@@ -94,7 +94,7 @@ def bench_images(size: str) -> dict:
             frags = R.rasterize_scene(sc, mode, soft, plan=plan, compact=True)
             return R.render(sc, mode, soft, features=features, fragments=frags)
 
-        f = jax.jit(frame)
+        f = eqx.filter_jit(frame)  # the scene's name and description are text, not arrays
         compile_s = compile_seconds(f, scene)
         t = timed(f, scene, repeats=repeats)
         img = np.asarray(f(scene))

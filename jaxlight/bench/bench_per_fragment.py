@@ -63,7 +63,7 @@ def bench_jax(d: dict) -> tuple[dict, np.ndarray]:
     features = jl.features_of(scene.state)
     plan = plan_scene(scene)
 
-    rasterize = jax.jit(lambda sc: rasterize_scene(sc, plan=plan))
+    rasterize = eqx.filter_jit(lambda sc: rasterize_scene(sc, plan=plan))  # the scene's name is text
     t0 = time.perf_counter()
     rasterize.lower(scene).compile()
     out = {"rasterize_compile_s": time.perf_counter() - t0}

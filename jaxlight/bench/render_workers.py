@@ -106,21 +106,24 @@ def worker_jax(spec: dict) -> dict:
                    "candidate_slots": int(sum(f * t for f, t in plan.classes)) * plan.tile_size ** 2}
     out["rss_plan_mib"] = _rss_mib()
 
-    def image(state, positions, scene):
+    scene_arrays, scene_rest = eqx.partition(scene, eqx.is_array)  # the scene's name and description are text
+
+    def image(state, positions, arrays):
+        scene = eqx.combine(arrays, scene_rest)
         sc = eqx.tree_at(lambda s: (s.state, s.mesh.positions), scene, (state, positions))
         frags = R.rasterize_scene(sc, mode, soft, plan=plan, compact=True)  # inside the timed region
         return R.render(sc, mode, soft, features=features, fragments=frags)
 
     target = jnp.full((res, res, 4), TARGET_VALUE, jnp.float32)
 
-    def loss(state, positions, scene):
-        return jnp.sum(jnp.square(image(state, positions, scene) - target))
+    def loss(state, positions, arrays):
+        return jnp.sum(jnp.square(image(state, positions, arrays) - target))
 
     argnums = (0, 1) if mode == "soft" else 0
     opts = jl.compiler_options()  # as jaxlight's own jitted kernels
     programs = {"forward": jax.jit(image, compiler_options=opts),
                 "forward_backward": jax.jit(jax.value_and_grad(loss, argnums=argnums), compiler_options=opts)}
-    args = (scene.state, P, scene)
+    args = (scene.state, P, scene_arrays)
     measure = dict(target_s=spec["target_s"], min_repeats=spec["min_repeats"], max_repeats=spec["max_repeats"])
     for name, jitted in programs.items():
         t0 = time.perf_counter()
