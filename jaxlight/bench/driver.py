@@ -32,6 +32,7 @@ import argparse
 import importlib.util
 import json
 import os
+import re
 import resource
 import subprocess
 import sys
@@ -142,7 +143,10 @@ def _worker(name: str, size: str, out: Path, status_path: Path) -> int:
     status = {"suite": name, "module": f"{__package__}.{MODULES[name]}"}
     try:
         RUNNERS[name](size, out)
+        failed = failed_measurements(out / f"{name}.json")
         status["status"] = "ok"
+        if failed:  # a configuration's worker failed while the suite went on
+            status.update(status="error", reason=f"{len(failed)} measurement(s) failed: {failed[0][:500]}")
     except _Skip as e:
         status.update(status="skipped", reason=str(e))
     except SystemExit as e:  # a suite's argparse refused the arguments
@@ -153,6 +157,30 @@ def _worker(name: str, size: str, out: Path, status_path: Path) -> int:
     status["peak_rss_mib"] = _peak_rss_mib()
     status_path.write_text(json.dumps(status, indent=1))
     return 0
+
+
+_FAILURE = re.compile(r"(?:[A-Za-z_][\w.]*(?:Error|Exception)|Traceback|KeyboardInterrupt)\b")
+
+
+def failed_measurements(path: Path) -> list[str]:
+    """The ``"error"`` entries anywhere in a suite's results file that record an exception
+    (``"TypeError: ..."``; an accuracy suite's ``"error"`` is a measured number or its
+    description), as ``where: message``; none when the file is missing."""
+    try:
+        results = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return []
+
+    def walk(x, where):
+        if isinstance(x, dict):
+            return [f"{where}: {v}" for k, v in x.items() if k == "error" and isinstance(v, str)
+                    and _FAILURE.match(v)] + [
+                e for k, v in x.items() if k != "error" for e in walk(v, f"{where}/{k}")]
+        if isinstance(x, list):
+            return [e for i, v in enumerate(x) for e in walk(v, f"{where}[{i}]")]
+        return []
+
+    return walk(results, "")
 
 
 def _module_exists(name: str) -> bool:
