@@ -21,14 +21,13 @@ if os.environ.get("CI", "").strip().lower() in ("true", "1"):
 
 
 # The suite runs on two pytest-xdist workers, a module per worker at a time (pyproject.toml:
-# ``-n 2 --dist loadfile --no-loadscope-reorder``), modules in this order, the longest first
-# so that neither worker is left with a long one at the end (seconds on the 2-core machine,
-# both workers busy: notebooks ~290, fit_staged ~160, capture_fit ~130, render ~130,
-# gradients ~95, render_mesa ~75, fit_mesa ~65, fit_devices ~60, raster_binning ~50,
-# lighting ~47); the rest keep their order.
-FIRST = ("test_stability.py", "test_notebooks.py", "test_fit_staged.py", "test_capture_fit.py", "test_render.py",
-         "test_gradients.py", "test_render_mesa.py", "test_fit_mesa.py", "test_fit_devices.py", "test_raster_binning.py",
-         "test_lighting.py", "test_fit.py")
+# ``-n 2 --dist loadfile --no-loadscope-reorder``), modules in this order: the longest first
+# (from a ``--junitxml`` run of the whole suite), so that neither worker is left with a long one
+# at the end; the rest keep their order.
+FIRST = ("test_stability.py", "test_notebooks.py", "test_render.py", "test_render_gradients.py", "test_gradients.py",
+         "test_lighting_cpu.py", "test_fit.py", "test_install.py", "test_lighting.py", "test_fit_mesa.py",
+         "test_fit_staged.py", "test_raster_binning.py", "test_raster_soft.py", "test_render_mesa.py",
+         "test_capture_fit.py", "test_raster.py", "test_per_fragment.py", "test_examples.py")
 
 
 def pytest_collection_modifyitems(session, config, items):

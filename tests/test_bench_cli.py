@@ -23,6 +23,7 @@ def smoke(tmp_path_factory):
     return rc, out
 
 
+@pytest.mark.slow
 def test_smoke_run_succeeds_and_writes_the_report(smoke):
     rc, out = smoke
     assert rc == 0, (out / "report.md").read_text() if (out / "report.md").exists() else "no report"

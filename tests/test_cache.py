@@ -60,6 +60,7 @@ def test_info_and_clear_touch_only_the_cache_s_files(tmp_path, capsys):
     assert "empty (no folder yet)" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_the_command_line_restores_jax_s_settings_in_process(tmp_path, capsys):
     path = tmp_path / "s.json"
     path.write_text(json.dumps(SCENE))

@@ -150,6 +150,7 @@ def test_joint_light_and_albedo(sphere, tmp_path):
     np.testing.assert_allclose(np.asarray(fitted.state.lights[0].position)[:3], pos, rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_light_with_per_vertex_colours_is_refused(sphere, tmp_path, capsys):
     folder, info, *_ = sphere
     d = json.load(open(info["scene"]))

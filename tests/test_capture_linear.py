@@ -84,6 +84,7 @@ def test_colouring_is_proper():
         assert col.max() + 1 <= 8
 
 
+@pytest.mark.slow
 def test_compressed_jacobian_equals_jacfwd(problem):
     prob, _ = problem
     eng = Engine(prob)
@@ -134,6 +135,7 @@ def test_normal_matrix_and_cg_equal_numpy_least_squares(problem):
         assert np.all(steps["normal"][~seen, c] == 0)
 
 
+@pytest.mark.slow
 def test_unseen_vertices_keep_start_and_everything_is_finite(problem):
     prob, A = problem
     eng = Engine(prob)

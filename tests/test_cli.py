@@ -101,6 +101,7 @@ def test_missing_scene_and_folder(tmp_path, scene_file, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["scene.json"]
 
 
+@pytest.mark.slow
 def test_render_writes_the_image_render_computes(tmp_path, scene_file, capsys):
     from jaxlight.io import read_image
     from jaxlight.pipeline import render

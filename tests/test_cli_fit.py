@@ -53,6 +53,7 @@ def _diffuse(path):
     return np.asarray(load_scene(path).state.front.diffuse)
 
 
+@pytest.mark.slow
 def test_fit_exr_writes_the_fitted_scene_and_a_side_by_side(tmp_path, files, capsys):
     d, img = files
     out = tmp_path / "fitted.json"
@@ -83,6 +84,7 @@ def test_fit_exr_writes_the_fitted_scene_and_a_side_by_side(tmp_path, files, cap
     assert np.all(s[:, W : W + 2] == 1.0)  # the white gaps
 
 
+@pytest.mark.slow
 def test_fit_two_views_png_srgb_with_mask_bounds_init(tmp_path, files, capsys):
     d, img = files
     mask = np.zeros((H, W), np.uint8)

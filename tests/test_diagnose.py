@@ -75,6 +75,7 @@ def test_a_spot_that_reaches_the_mesh_is_not_warned_about():
     assert lines(lights=[spot]) == []
 
 
+@pytest.mark.slow
 def test_warnings_are_scene_warnings_and_the_image_is_opengl_s():
     scene = jl.load_scene({**BASE, "lighting": False})
     with pytest.warns(SceneWarning, match="lighting is off"):
@@ -95,6 +96,7 @@ def test_coverage_message_from_fragments():
     assert "no triangle covers a pixel centre" in coverage_message(jl.rasterize_scene(tiny))
 
 
+@pytest.mark.slow
 def test_the_command_line_prints_one_warning_line_each(tmp_path, capsys):
     path = tmp_path / "s.json"
     path.write_text(json.dumps({**BASE, "lighting": False}))

@@ -23,6 +23,7 @@ def test_every_example_is_a_valid_scene_with_a_description():
         assert scene.description and json.loads(f.read_text())["name"] == scene.name
 
 
+@pytest.mark.slow
 def test_lit_sphere_highlight_faces_the_light():
     img = render("lit_sphere")
     lum = img[..., :3].sum(-1)

@@ -157,6 +157,7 @@ def test_apply_writes_only_the_free_leaves():
 # ------------------------------------------------------------------------------ View, Problem
 
 
+@pytest.mark.slow
 def test_view_errors():
     sc = _scene()
     with pytest.raises(FitError, match=r"target is 10x24 pixels but the scene's viewport is 24x24"):
@@ -190,6 +191,7 @@ def test_saturated_pixels_are_left_out():
     assert fit.Problem(fit.View(sc, t), spec, exclude_saturated=False).num_residuals == 3 * 24 * 24
 
 
+@pytest.mark.slow
 def test_all_pixels_saturated_ends_with_a_message_and_no_nan():
     """A photograph clipped white everywhere says only "at least 1": every pixel is left out
     and the fit ends at once with a message; kept in (exclude_saturated=False), the fit
@@ -254,6 +256,7 @@ def near_problem(material_problem):
     return fit.Problem([view], fit.free(view.scene.state, NAMES, init=init))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("solver, kwargs, tol, near", [
     ("lm", {}, 1e-4, False),
     ("lm", {"linear_solver": "lsmr"}, 1e-4, False),
@@ -271,6 +274,7 @@ def test_solvers_recover_the_material(material_problem, near_problem, solver, kw
     assert losses[-1] < 1e-3 * losses[0]
 
 
+@pytest.mark.slow
 def test_adam_decreases_the_loss_and_the_callback_stops_it(material_problem):
     seen = []
     r = fit.solve(material_problem, solver="adam", learning_rate=0.05, max_steps=300, progress=False,
@@ -300,6 +304,7 @@ def test_result_state_scenes_and_table(material_problem, tmp_path, capsys):
 # ---------------------------------------------------------------------- degenerate set-ups
 
 
+@pytest.mark.slow
 def test_parameter_without_effect_warns_and_stays_finite():
     # light 0 has no specular colour: the material's specular cannot show
     lights = [{"enabled": True, "position": [1.5, 1.5, 0.0, 1.0], "specular": [0, 0, 0, 1]}]
@@ -313,6 +318,7 @@ def test_parameter_without_effect_warns_and_stays_finite():
     assert any("front.specular has no effect" in w for w in r.warnings), r.warnings
 
 
+@pytest.mark.slow
 def test_ambient_and_emission_together_are_not_identifiable():
     # no light ambient: the material's ambient only meets the constant global ambient, so
     # a_cm * a_cs and e_cm move every pixel alike
@@ -348,6 +354,7 @@ def test_robust_weights_give_the_robust_objective():
         assert g[60] == 1.0 and r[60] == 0.0  # slope 1 at r = 0
 
 
+@pytest.mark.slow
 def test_cauchy_loss_ignores_outliers():
     clean = _target(_scene(TRUE))
     rng = np.random.default_rng(1)
@@ -364,6 +371,7 @@ def test_cauchy_loss_ignores_outliers():
 # ----------------------------------------------------------------------------- many views
 
 
+@pytest.mark.slow
 def test_many_views_shared_material_per_view_light_and_gain():
     # two photographs from two cameras, each under its own light, with its own exposure
     lights_v = [[1.5, 1.5, 0.0, 1.0], [-1.5, 0.5, 0.5, 1.0]]
@@ -389,6 +397,7 @@ def test_many_views_shared_material_per_view_light_and_gain():
     assert len(r.scenes) == 2 and list(r.stderr) == p.names
 
 
+@pytest.mark.slow
 def test_views_of_different_shapes_are_summed():
     """A view with another viewport is evaluated on its own; the residual vector is the
     views' own residual vectors, concatenated."""
@@ -428,6 +437,7 @@ def test_solver_choice_and_matrix_free_above_the_threshold():
         make_solver("lm", 1e-8, 1e-8, "lu", 3, jnp.float32, 1e-2)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("linear_solver", [None, "lsmr"])
 def test_levenberg_marquardt_starts_its_damping_at_the_curvature_along_the_gradient(linear_solver):
     """r(y) = A y - b: after optimistix's first step (the evaluation of the start) the step

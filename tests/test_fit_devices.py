@@ -11,6 +11,7 @@ must reach the same parameters within their standard errors (and the true ones).
 
 from __future__ import annotations
 
+import pytest
 import json
 import os
 import pathlib
@@ -65,6 +66,7 @@ SCRIPT = textwrap.dedent(r"""
 """)
 
 
+@pytest.mark.slow
 def test_sharded_views_match_single_device():
     env = dict(os.environ)
     env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()

@@ -171,6 +171,7 @@ def noisy_fits(mesa_targets, tmp_path_factory):
             for k, name in enumerate(CASES)}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(CASES))
 def test_recovers_from_float_mesa_target(float_fits, mesa_targets, case):
     _, scenes, _ = mesa_targets
@@ -189,6 +190,7 @@ def test_recovers_from_float_mesa_target(float_fits, mesa_targets, case):
     assert not result.warnings, result.warnings
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(CASES))
 def test_noisy_8bit_target_within_three_stderr(noisy_fits, mesa_targets, case):
     _, scenes, _ = mesa_targets
@@ -207,6 +209,7 @@ def test_noisy_8bit_target_within_three_stderr(noisy_fits, mesa_targets, case):
         assert np.all(z <= 3), f"{name}: fitted {got}, true {true}, stderr {se}: {z.max():.2f} standard errors off"
 
 
+@pytest.mark.slow
 def test_spot_cutoff_interval_contains_the_true_cutoff(mesa_targets):
     import fit
     from fit.cutoff import fit_cutoff

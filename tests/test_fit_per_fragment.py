@@ -105,6 +105,7 @@ def _fit(sc, frags, target, y0, gradient=False, **render_kw):
     return np.asarray(sol.value), g, int(sol.stats["num_steps"])
 
 
+@pytest.mark.slow
 def test_per_vertex_image_does_not_determine_the_cutoff(setup):
     theta, frags, _ = setup
     images = [np.asarray(render(scene("PER_VERTEX", theta * f), fragments=frags)) for f in (0.98, 1.0, 1.02)]
@@ -114,6 +115,7 @@ def test_per_vertex_image_does_not_determine_the_cutoff(setup):
     assert np.abs(fragment_images[0] - fragment_images[1]).max() > 0.1  # per fragment it does
 
 
+@pytest.mark.slow
 def test_per_vertex_fit_cannot_recover_the_cutoff(setup):
     theta, frags, target = setup
     y0 = [1.2 * theta, 1.0]
@@ -122,6 +124,7 @@ def test_per_vertex_fit_cannot_recover_the_cutoff(setup):
     assert abs(y[0] - theta) / theta > 0.1, (y, theta)
 
 
+@pytest.mark.slow
 def test_per_fragment_fit_recovers_the_cutoff(setup):
     theta, frags, target = setup
     y0 = [1.2 * theta, 1.0]
@@ -130,6 +133,7 @@ def test_per_fragment_fit_recovers_the_cutoff(setup):
     assert abs(y[1] - EXPONENT) / EXPONENT < 5e-2, (y, steps)
 
 
+@pytest.mark.slow
 def test_fit_package_recovers_the_cutoff_per_fragment(setup):
     """The same recovery through the ``fit`` package: ``Problem(spot_antialias=True)``."""
     import fit

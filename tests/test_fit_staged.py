@@ -80,6 +80,7 @@ def test_spot_cutoff_exponent_direction_recovered(tmp_path):
     assert np.abs(d - d_true).max() <= 1e-3
 
 
+@pytest.mark.slow
 def test_parameter_without_effect_is_refused():
     d = scene_dict(180.0, 0.0, (0.0, 0.0, -1.0), segments=4)
     d["lights"][0]["specular"] = [0.5, 0.5, 0.5, 1.0]  # the material's specular is 0: nothing reflects it

@@ -96,6 +96,7 @@ def _check(state, P, N, C, modelview=None, color_material=None, eps=1e-6, rtol=1
     return grads
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("evaluation", ["reference", "cpu"])
 def test_gradients_every_parameter_match_finite_differences(x64, evaluation):
     state = general_state()
@@ -112,6 +113,7 @@ def test_gradients_every_parameter_match_finite_differences(x64, evaluation):
     assert g.front.shininess != 0 and g.back.shininess != 0
 
 
+@pytest.mark.slow
 def test_gradients_with_modelview_normalize_and_colour_material(x64):
     for cm_mode in ("AMBIENT_AND_DIFFUSE", "SPECULAR", "EMISSION"):
         state = general_state()
@@ -125,6 +127,7 @@ def test_gradients_with_modelview_normalize_and_colour_material(x64):
         _check(state, P, N, C, modelview=mv)
 
 
+@pytest.mark.slow
 def test_gradients_rescale_normal(x64):
     state = general_state()
     state = jl.LightingState(**{**{f: getattr(state, f) for f in state.__dataclass_fields__}, "rescale_normal": True})
@@ -172,6 +175,7 @@ def _edge_case_scene(spec, light):
                      "normals": [list(spec.get("N", (0.0, 0.0, 1.0)))], "triangles": []}}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", sorted(EDGE_CASES))
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 def test_no_nan_at_edge_cases(case, dtype):
@@ -229,6 +233,7 @@ def one_light_state(clamp=False):
                         constant_attenuation=0.8, linear_attenuation=0.2, quadratic_attenuation=0.05)
 
 
+@pytest.mark.slow
 def test_gradients_one_light_by_channel_match_finite_differences(x64):
     state = one_light_state()
     assert len(jl.features_of(state).lights) == 1

@@ -79,6 +79,7 @@ _SEPARATE_SPECULAR_COLOR_MATERIAL = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("evaluation", ["reference", "cpu"])
 @pytest.mark.parametrize("name,scene", [(n, s) for n, s, _ in SCENES], ids=[n for n, _, _ in SCENES])
 def test_conformance_scenes_match_reference(name, scene, evaluation):
@@ -89,12 +90,14 @@ def test_conformance_scenes_match_reference(name, scene, evaluation):
                  name=name)
 
 
+@pytest.mark.slow
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(random_scene())
 def test_random_scenes_float64_match_reference_to_1e12(scene):
     assert_close(jaxlight_shade(scene, x64=True), reference_shade(scene), rtol=1e-12, atol=1e-12)
 
 
+@pytest.mark.slow
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(random_scene())
 @example(_SEPARATE_SPECULAR_COLOR_MATERIAL)  # found by hypothesis: per-vertex specular went to the primary

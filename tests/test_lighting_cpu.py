@@ -48,6 +48,7 @@ def _both(scene: dict):
 
 # 12 scenes: each compiles four float64 programs (values and gradients, both evaluations);
 # test_lighting holds the default evaluation to the NumPy reference on many more
+@pytest.mark.slow
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(random_scene())
 def test_random_scenes_cpu_evaluation_equals_reference_values_and_gradients(scene):
@@ -64,6 +65,7 @@ def test_cpu_evaluation_config_is_checked():
     assert lighting_cpu.resolve("auto") == ("cpu" if jax.default_backend() == "cpu" else "reference")
 
 
+@pytest.mark.slow
 def test_lights_of_one_key_are_batched_and_match_one_at_a_time():
     """Several lights of one key run as one vmapped batch (``lighting_cpu.light_groups``): seven
     lights in three keys (four attenuated spots, two directional, one attenuated point) with
@@ -133,6 +135,7 @@ def test_weight_rows_are_not_concatenated():
     assert not re.search(r"concatenate_fusion[.\d]* = f(?:32|64)\[\d+,64\]", text)
 
 
+@pytest.mark.slow
 def test_blocks_value_and_derivative_match_one_pass():
     """In blocks, the value comes from a loop that overlaps its last block on the one before
     and the derivative from a padded scan (``blocks.blocked``): both equal the one-pass
@@ -166,6 +169,7 @@ def test_blocks_value_and_derivative_match_one_pass():
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-14)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("clamp", [False, True])
 def test_one_light_derivative_in_blocks_equals_one_pass(clamp):
     """Above CpuEvaluation.tangent_block_size vertices the value is one pass and the derivative

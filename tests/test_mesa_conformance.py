@@ -35,6 +35,7 @@ def test_at_least_30_scenes_where_mesa_follows_the_spec():
     assert len(FOLLOWS) >= 30
 
 
+@pytest.mark.slow
 def test_jaxlight_float32_matches_mesa(mesa_results):
     report, failures = [], []
     for name, scene in FOLLOWS:

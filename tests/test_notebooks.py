@@ -109,6 +109,7 @@ def test_the_table_of_contents():
     assert listed == {p.name for p in PATHS}, f"README.md lists {sorted(listed)}"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", PATHS, ids=_ids(PATHS))
 def test_notebook_runs_from_a_clean_kernel(path, monkeypatch):
     from nbclient import NotebookClient

@@ -150,6 +150,7 @@ def interior(hit, margin=2):
 
 
 # ----------------------------------------------------------------------------- tests
+@pytest.mark.slow
 @pytest.mark.parametrize("tess", [(16, 8), (32, 16)])
 def test_matches_the_exact_per_pixel_reference_of_the_mesh(plan, tess):
     scene = sphere_scene(*tess)
@@ -227,6 +228,7 @@ def test_without_renormalisation_the_normal_is_used_as_interpolated(plan):
     assert np.linalg.norm(n, axis=-1)[same].min() < 0.99  # really shorter than unit
 
 
+@pytest.mark.slow
 def test_soft_mode_tends_to_the_hard_image_inside_the_silhouette(plan):
     scene = sphere_scene(32, 16)
     hard, face_id, sc = draw(scene, plan)
@@ -312,6 +314,7 @@ def _central(f, x, eps):
     return g
 
 
+@pytest.mark.slow
 def test_gradients_match_finite_differences_in_float64(plan):
     loss, x0 = _loss_parts(plan, spot_antialias=False)
     with jax.enable_x64(True):
@@ -324,6 +327,7 @@ def test_gradients_match_finite_differences_in_float64(plan):
     np.testing.assert_allclose(g[mask], fd[mask], rtol=1e-5, atol=1e-6 * np.abs(fd).max())
 
 
+@pytest.mark.slow
 def test_antialiased_cone_edge_gives_the_cutoff_a_gradient(plan):
     loss, x0 = _loss_parts(plan, spot_antialias=True)
     with jax.enable_x64(True):
@@ -346,6 +350,7 @@ def test_bad_options_are_clear_errors(plan):
         scene_from_dict({**sphere_scene(8, 4), "shading": "GOURAUD"})
 
 
+@pytest.mark.slow
 def test_cli_render_shading_option_and_scene_field(tmp_path, capsys):
     """``jaxlight render --shading per_fragment`` and the scene file's ``"shading"`` give
     render(shading="PER_FRAGMENT"); (test_cli's small scene: its rasterizer is shared)."""

@@ -217,6 +217,7 @@ def results():
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_per_fragment_matches_mesa_glsl(results, name):
     r = results[name]

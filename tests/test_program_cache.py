@@ -154,6 +154,7 @@ def test_canonical_text_of_static_values():
         program_cache.canonical(object())
 
 
+@pytest.mark.slow
 def test_render_from_stored_programs_equals_the_plain_render(stored):
     scene = jl.scene_from_dict(SCENE)
     program_cache.clear()

@@ -246,6 +246,7 @@ def check_against_reference(clip, tris, W, H, plan, **kw):
 
 
 # ----------------------------------------------------------------------------- tests
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["inside", "viewport", "behind", "grid"])
 def test_matches_reference_random(kind):
     W, H = 32, 32
@@ -256,6 +257,7 @@ def test_matches_reference_random(kind):
         check_against_reference(clip, tris, W, H, plan)
 
 
+@pytest.mark.slow
 def test_matches_reference_odd_size_and_modes():
     """Non-power-of-two viewport (fused vs unfused viewport rounding matters), culling,
     clockwise front faces and depth test off, one compiled kernel each."""
@@ -402,6 +404,7 @@ def test_interpolate_flat_smooth_and_blend():
     np.testing.assert_array_equal(back == 1, np.asarray(fr.front_facing))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["viewport", "behind"])
 def test_interpolate_from_clip_equals_the_barycentrics(kind):
     """interpolate(clip=...) (per-face planes) is the barycentric interpolation: the same
@@ -462,6 +465,7 @@ def test_materialize_is_the_identity_and_a_fusion_boundary():
     np.testing.assert_allclose(np.asarray(g), np.cos(np.asarray(x)) * np.arange(512.0), rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_rasterize_inside_jit_and_gradients():
     W, H = 16, 16
     plan = roomy_plan(W, H)
@@ -496,6 +500,7 @@ def test_unfused_and_fused_float_helpers():
     np.testing.assert_array_equal(got, (a.astype(np.float64) * s + s).astype(f32))
 
 
+@pytest.mark.slow
 def test_plan_measures_and_reference_scene():
     """The auto plan (plan=None) on a crowded scene: 150 tiny triangles in one tile."""
     W, H = 32, 32

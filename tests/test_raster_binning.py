@@ -22,6 +22,7 @@ def _scene(seed=11, kind="viewport"):
     return pad_scene(*random_scene(np.random.default_rng(seed), kind, W, H, M=40))
 
 
+@pytest.mark.slow
 def test_binned_hard_equals_dense():
     clip, tris = _scene()
     dense = RasterPlan(tile_size=32, pair_capacity=512, clip_capacity=64, classes=((512, 1),))
@@ -33,6 +34,7 @@ def test_binned_hard_equals_dense():
         np.testing.assert_array_equal(np.asarray(fr.front_facing), np.asarray(ref.front_facing))
 
 
+@pytest.mark.slow
 def test_binned_soft_equals_dense():
     clip, tris = _scene(12, "inside")
     kw = dict(sigma=1e-4, faces_per_pixel=6)
@@ -43,6 +45,7 @@ def test_binned_soft_equals_dense():
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+@pytest.mark.slow
 def test_overflow_raises_and_names_the_setting():
     clip, tris = _scene()
     good = plan_rasterize(clip, tris, W, H)
@@ -97,6 +100,7 @@ def test_plan_from_counts_always_fits(counts, margin):
     assert _assign_ok(counts, u) and u.clip_capacity >= 3
 
 
+@pytest.mark.slow
 def test_eager_kernels_have_no_host_callback_and_jit_still_checks():
     """Called eagerly, the capacity checks run on the host, so the compiled kernels hold no
     host callback (JAX's persistent cache refuses programs with one); under an outer jit the
@@ -167,6 +171,7 @@ def test_class_tile_counts_are_quarter_octaves():
     assert all(4 * t % p == 0 and 4 * t // p in (4, 5, 6, 7) for t, p in octave.items())
 
 
+@pytest.mark.slow
 def test_a_single_class_plan_gives_the_same_fragments():
     """``RasterPlan.single_class`` (one tile kernel, for a draw call rasterized once) holds the
     same draw call and covers the same pixels as the measured plan's classes."""

@@ -37,6 +37,7 @@ def _draw_call(rng, grid: bool):
     return clip, rng.integers(0, n, (m, 3)), w, h
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", range(12))
 def test_host_counts_bound_the_device_counts_closely(seed):
     rng = np.random.default_rng(seed)
@@ -59,6 +60,7 @@ def test_a_face_to_clip_leaves_the_counting_to_the_device():
     assert plan.clip_capacity >= 1  # the device pass measured it
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cull", CULLS)
 def test_a_plan_from_host_counts_rasterizes_the_device_plan_s_fragments(cull):
     rng = np.random.default_rng(5)

@@ -61,6 +61,7 @@ def soft(clip, tris, sigma, K=4, plan=PLAN, **kw):
     return rasterize_soft(clip, tris, W, H, sigma=sigma, faces_per_pixel=K, plan=plan, **kw)
 
 
+@pytest.mark.slow
 def test_soft_fragments_conventions():
     clip, tris, col = pad(*scene())
     sigma = 1e-3
@@ -98,6 +99,7 @@ def _pytorch3d_blend(colors, fid, dist, zbuf, sigma, gamma, bg, znear, zfar, eps
     return rgb, alpha
 
 
+@pytest.mark.slow
 def test_blend_soft_is_pytorch3d_softmax_rgb_blend():
     rng = np.random.default_rng(1)
     h, w, K = 5, 6, 3
@@ -121,6 +123,7 @@ def test_blend_soft_is_pytorch3d_softmax_rgb_blend():
     assert float(soft_coverage(fr0)[0, 0]) == 0.0
 
 
+@pytest.mark.slow
 def test_soft_converges_to_hard():
     clip, tris, col = pad(*scene())
     hf = rasterize(clip, tris, W, H, plan=PLAN)
@@ -139,6 +142,7 @@ def test_soft_converges_to_hard():
     assert bands[2] <= bands[1] <= bands[0] and bands[2] <= 0.01 * W * H
 
 
+@pytest.mark.slow
 def test_soft_gradients_match_finite_differences():
     with jax.enable_x64(True):
         eye = np.array([[-0.9, -0.8, -3.0], [0.9, -0.6, -3.1], [0.1, 0.9, -2.9],
@@ -167,6 +171,7 @@ def test_soft_gradients_match_finite_differences():
         np.testing.assert_allclose(g[:, [0, 1, 3]], fd[:, [0, 1, 3]], rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_no_nan_gradients_in_degenerate_cases():
     eye = np.array([
         [-0.5, -0.5, -2.0], [0.5, -0.5, -2.0], [0.5, -0.5, -2.0],     # zero area: repeated vertex
@@ -214,6 +219,7 @@ def _geometry_inputs(rng, n=4096):
     return xs, ys, orient, corners, px, py
 
 
+@pytest.mark.slow
 def test_soft_geometry_derivatives_are_autodiffs():
     """The hand-written derivatives of the per-entry geometry (outline distance by the
     nearest edge alone, the barycentric chain written out, with their cotangents
@@ -296,6 +302,7 @@ def test_materialize_cotangent_is_the_identity_and_a_backward_boundary():
     assert " scatter(" in jax.jit(jax.grad(f)).lower(x).compile().as_text()
 
 
+@pytest.mark.slow
 def test_soft_forward_mode_matches_finite_differences():
     """Forward mode (JVP; optimistix builds Jacobians with it) through the soft rasterizer
     and its blend, against central differences in float64."""

@@ -50,6 +50,7 @@ def x64():
         yield
 
 
+@pytest.mark.slow
 def test_hard_render_gradient_wrt_every_lighting_parameter(x64):
     scene = scene_from_dict(scene_dict())
     fragments = rasterize_scene(scene)
@@ -74,6 +75,7 @@ def test_hard_render_gradient_wrt_every_lighting_parameter(x64):
         np.testing.assert_allclose(g[i], num, rtol=1e-5, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_soft_render_gradient_wrt_vertex_positions_and_light(x64):
     soft = SoftSettings(sigma=2e-3, gamma=5e-2, faces_per_pixel=16)
     base = scene_from_dict(scene_dict(size=(12, 10)))
@@ -102,6 +104,7 @@ def test_soft_render_gradient_wrt_vertex_positions_and_light(x64):
     np.testing.assert_allclose(gL[:3], numL[:3], rtol=1e-5, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_soft_converges_to_hard_away_from_edges():
     scene = scene_from_dict(scene_dict(size=(32, 24)))
     hard = np.asarray(render(scene))
@@ -121,6 +124,7 @@ def test_soft_converges_to_hard_away_from_edges():
     assert previous < 1e-4, previous
 
 
+@pytest.mark.slow
 def test_two_sided_flat_and_separate_specular_pixels():
     # A plane seen from behind: with two-sided lighting its pixels take the back material.
     plane = meshes.plane(width=2, height=2)
@@ -147,11 +151,13 @@ def test_two_sided_flat_and_separate_specular_pixels():
     np.testing.assert_allclose(a[..., :3], b[..., :3], atol=1e-5)  # unclamped: the sum is the same
 
 
+@pytest.mark.slow
 def test_reused_fragments_give_the_same_image():
     scene = scene_from_dict(scene_dict())
     np.testing.assert_array_equal(render(scene), render(scene, fragments=rasterize_scene(scene)))
 
 
+@pytest.mark.slow
 def test_compact_soft_fragments_are_the_image_layout_without_the_empty_tiles(x64):
     """render computes soft fragments only on the pixels of tiles a face can reach: the same
     fragments, image and gradients as the image layout, with fewer rows. 37 x 29 pixels:
@@ -198,6 +204,7 @@ def test_compact_soft_fragments_are_the_image_layout_without_the_empty_tiles(x64
                                rtol=1e-13)
 
 
+@pytest.mark.slow
 def test_soft_entries_in_chunks_are_the_entries_at_once(x64, monkeypatch):
     """The per-entry geometry runs in chunks of pixels (chunked_rows, a lax.map, each chunk
     rematerialised in the backward pass): chunks of 80 rows (the last one padded) give the
@@ -250,6 +257,7 @@ def test_soft_render_of_nothing_visible_is_the_clear_colour():
     np.testing.assert_array_equal(img, np.broadcast_to(np.float32([0.1, 0.0, 0.2, 1.0]), (12, 16, 4)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["zero_area", "edge_on", "behind_eye"])
 def test_no_nan_in_soft_gradients_on_degenerate_geometry(case):
     P = np.array([[-0.5, -0.5, -2.0], [0.5, -0.5, -2.0], [0.0, 0.5, -2.0], [0.2, 0.1, -1.5], [0.2, 0.1, -1.5], [0.2, 0.1, -1.5]])

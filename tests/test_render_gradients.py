@@ -95,6 +95,7 @@ def image_loss(scene, where, mode, soft=jl.SoftSettings()):
 SOFT = jl.SoftSettings(sigma=2e-3, gamma=1e-2, faces_per_pixel=16)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["hard", "soft"])
 @pytest.mark.parametrize("name", list(WHERE))
 def test_grad_of_render_matches_central_differences(x64, mode, name):
@@ -104,6 +105,7 @@ def test_grad_of_render_matches_central_differences(x64, mode, name):
     assert np.any(np.asarray(g) != 0), f"{name}: the image does not depend on it"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["front.diffuse", "front.shininess", "lights[0].position", "mesh.normals",
                                   "mesh.positions"])
 def test_grad_of_per_fragment_render_matches_central_differences(x64, name):
@@ -112,6 +114,7 @@ def test_grad_of_per_fragment_render_matches_central_differences(x64, name):
     assert np.any(np.asarray(g) != 0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["front.diffuse", "front.specular", "front.shininess", "lights[0].position",
                                   "lights[0].spot_direction", "lights[0].linear_attenuation", "positions",
                                   "normals"])
@@ -148,6 +151,7 @@ def test_traced_light_position_decides_its_kind_per_value(x64):
         np.testing.assert_allclose(f(jnp.asarray(p)), concrete, rtol=1e-12, atol=1e-14)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["hard", "soft"])
 def test_jit_and_vmap_of_render(x64, mode):
     """jit and vmap of render as a function of the state and of the geometry equal the plain
@@ -188,6 +192,7 @@ def test_jit_of_grad_with_the_geometry_closed_over(x64, mode):
     assert np.all(np.asarray(g)[:3] != 0)
 
 
+@pytest.mark.slow
 def test_whole_scene_filter_jit_does_not_recompile_for_a_new_name(x64):
     """The scene's name and description are text, not static configuration: renaming a scene
     neither changes the image nor compiles the render again."""
@@ -202,6 +207,7 @@ def test_whole_scene_filter_jit_does_not_recompile_for_a_new_name(x64):
     assert _render.plain._cache_size() == size
 
 
+@pytest.mark.slow
 def test_traced_geometry_too_large_for_a_shape_plan_says_what_to_pass():
     scene = jl.scene_from_dict({"viewport": [512, 512], "camera": {"eye": [0, 0, 3], "center": [0, 0, 0]},
                                 "mesh": {"primitive": {"type": "sphere", "segments": 64, "rings": 32}}})

@@ -165,6 +165,7 @@ def _print_table(out, t_mesa, t_jax, n_kernels):
     print("\n".join(lines))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [
     pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=KNOWN_BUGS[n])) if n in KNOWN_BUGS else n
     for n in NAMES])

@@ -196,6 +196,7 @@ def test_specular_exponent_against_n_dot_h(s, dtype):
     np.testing.assert_array_equal(out[3, :3], 0.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("s", SHININESS)
 def test_specular_exponent_gradients(s):
     k = Kernel(specular_scene(s), "float64")
@@ -241,6 +242,7 @@ def test_spot_exponent_against_v_dot_s(e, dtype):
     np.testing.assert_array_equal(out[3, :3], 0.0)  # behind the light: outside
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("e", SPOT_EXPONENTS)
 def test_spot_exponent_gradients(e):
     d = spot_scene(SPOT_POSITIONS, 90.0, e)
@@ -349,6 +351,7 @@ def attenuation_scene(kc, kl, kq, distances=DISTANCES, clamp=False):
                  ATT_MATERIAL, clamp_vertex_color=clamp)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", DTYPES)
 def test_attenuation_grid_against_reference(dtype):
     """Every (k_c, k_l, k_q) in {0, 1e-8, 1, 1e8}^3 at distances 0, 1e-6, 1, 1e6, unclamped and
@@ -368,6 +371,7 @@ def test_attenuation_grid_against_reference(dtype):
     assert worst > 0  # the comparison compared something
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", DTYPES)
 @pytest.mark.parametrize("kc", [1e-8, 1.0, 1e8])
 def test_light_at_the_vertex(kc, dtype):
@@ -386,6 +390,7 @@ def test_light_at_the_vertex(kc, dtype):
         assert_jacobians_finite(k)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kc, kl, kq", [(1.0, 0.0, 0.0), (1e-8, 1e-8, 1e-8), (1.0, 1e8, 0.0), (0.0, 0.0, 1e8),
                                         (0.0, 1.0, 0.0), (1e-8, 0.0, 1.0)])
 def test_attenuation_gradients(kc, kl, kq):
@@ -442,6 +447,7 @@ def normal_scene(normalize, magnitudes=tuple(MAGNITUDES.values())):
             "lights": [{"enabled": True, "position": [0.2, 0.3, 1.0, 0.0]}]}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", DTYPES)
 @pytest.mark.parametrize("normalize", [False, True], ids=["raw", "NORMALIZE"])
 def test_normals_zero_denormal_huge(normalize, dtype):
@@ -477,6 +483,7 @@ def test_huge_raw_normal_gradients_float32():
     assert_jacobians_finite(Kernel(normal_scene(False), "float32"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mag", [1e-30, 1.0, 1e30])
 def test_normalize_gradients(mag):
     d = normal_scene(True, (mag,) * 5)
@@ -555,6 +562,7 @@ def raster_results():
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.mesa
 @pytest.mark.parametrize("name", list(RASTER_SCENES))
 def test_degenerate_and_extreme_triangles_match_mesa(raster_results, name):
@@ -612,6 +620,7 @@ def soft_programs():
     return clip, colors, jax.jit(forward), jax.jit(jax.grad(loss, argnums=(0, 1)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("gamma", GAMMAS)
 @pytest.mark.parametrize("sigma", SIGMAS)
 def test_soft_rasterizer_extreme_sigma_gamma_float32(soft_programs, sigma, gamma):

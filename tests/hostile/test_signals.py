@@ -76,6 +76,7 @@ def _leftovers(d: Path, inputs):
     return sorted(p.name for p in d.iterdir() if p.name not in inputs)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="needs /proc (Linux)")
 @pytest.mark.parametrize("signum, code, word", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")])
 def test_a_signal_while_loading_or_compiling_writes_nothing(tmp_path, signum, code, word):
@@ -141,6 +142,7 @@ with handled("jaxlight", hard_exit=True):
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_the_watchdog_ends_a_process_stuck_in_c(tmp_path, signum, code):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}

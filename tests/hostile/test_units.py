@@ -255,6 +255,7 @@ def test_cone_margin_derivative_in_the_cutoff_is_sin_cutoff():
 
 
 # ------------------------------------------------------------------------------ an interrupted fit
+@pytest.mark.slow
 def test_an_interrupted_fit_keeps_the_last_completed_step():
     import fit
 
