@@ -31,6 +31,14 @@ HEAVY = {"lighting": True, "max_lights": 32, "mesh": {"primitive": {"type": "sph
          "material": {"specular": [1, 1, 1, 1], "shininess": 30}}
 
 
+def _interactive_signals():
+    """In the child before it starts: SIGINT and SIGTERM as a shell's foreground job has them.
+    A suite started in the background (``cmd &`` without job control) inherits Ctrl-C
+    ignored, and jaxlight keeps an ignored Ctrl-C ignored (as under nohup)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 class Child:
     """``python -m jaxlight.cli ARGS`` in ``cwd``, its stderr collected as it comes."""
 
@@ -38,7 +46,8 @@ class Child:
         env = {**os.environ, "PYTHONPATH": str(ROOT), "JAX_PLATFORMS": "cpu"}
         env.pop("JAXLIGHT_TRACEBACK", None)
         self.p = subprocess.Popen([sys.executable, "-m", "jaxlight.cli", *args], cwd=cwd, env=env,
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                  preexec_fn=_interactive_signals)
         self.err = b""
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
@@ -146,7 +155,8 @@ with handled("jaxlight", hard_exit=True):
 @pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_the_watchdog_ends_a_process_stuck_in_c(tmp_path, signum, code):
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    p = subprocess.Popen([sys.executable, "-c", WATCHED], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p = subprocess.Popen([sys.executable, "-c", WATCHED], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         preexec_fn=_interactive_signals)
     assert p.stdout.readline() == b"ready\n"
     time.sleep(0.2)
     t0 = time.monotonic()
