@@ -32,6 +32,7 @@ def test_smoke_run_succeeds_and_writes_the_report(smoke):
         assert (out / name).is_file() and (out / name).stat().st_size > 0, name
 
 
+@pytest.mark.slow
 def test_report_json_records_every_measurement_with_machine_spread_compile_and_memory(smoke):
     _, out = smoke
     report = json.loads((out / "report.json").read_text())
@@ -60,6 +61,7 @@ def test_report_json_records_every_measurement_with_machine_spread_compile_and_m
     assert 0 <= err["float64"] < 1e-12 < err["float32"] < 1e-4
 
 
+@pytest.mark.slow
 def test_report_markdown_links_existing_plots_and_embeds_the_suites(smoke):
     _, out = smoke
     md = (out / "report.md").read_text()

@@ -30,6 +30,7 @@ def test_a_failed_measurement_is_found(tmp_path):
     assert _errors({"stability": {"error": "max |jaxlight - reference|"}, "f32": {"error": 1e-7}}, tmp_path) == []
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["hard", "soft"])
 def test_frame_programs_run(mode, tmp_path):
     spec = {"res": 32, "mode": mode, "segments": 8, "sigma": 1e-4, "gamma": 1e-2, "faces_per_pixel": 4,
@@ -41,6 +42,7 @@ def test_frame_programs_run(mode, tmp_path):
         assert r["compile_s"] > 0 and r["time"]["median_ms"] > 0, r
 
 
+@pytest.mark.slow
 def test_per_fragment_programs_run(tmp_path):
     out, face_id = bench_per_fragment.bench_jax(scene_dict(8, 32))
     assert not _errors(out, tmp_path), _errors(out, tmp_path)

@@ -130,6 +130,7 @@ def test_report_never_replaces_a_photo(small, tmp_path, capsys):
     assert (images / clash).read_bytes() == photo and not os.path.exists(out)
 
 
+@pytest.mark.slow
 def test_report_folder_is_made_or_must_be_a_folder(small, tmp_path, capsys):
     """--report names a folder: a missing one is made (with its parents) and filled; a file
     there is refused before the fit (exit 2, the file untouched, nothing written)."""

@@ -102,6 +102,7 @@ def test_compressed_jacobian_equals_jacfwd(problem):
     assert np.all(dense[:, 0, :, 1] == 0) and np.all(dense[:, 2, :, 0] == 0)
 
 
+@pytest.mark.slow
 def test_normal_matrix_and_cg_equal_numpy_least_squares(problem):
     prob, A = problem
     eng = Engine(prob, rtol=1e-7)

@@ -124,6 +124,7 @@ def _assert_one_line_error(capsys, *fragments):
         assert f in err[-1], err[-1]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "extra, fragments",
     [

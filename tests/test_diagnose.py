@@ -87,6 +87,7 @@ def test_warnings_are_scene_warnings_and_the_image_is_opengl_s():
     np.testing.assert_allclose(image[covered], 1.0, rtol=1e-6)  # barycentrics sum to 1 in float32
 
 
+@pytest.mark.slow
 def test_coverage_message_from_fragments():
     seen = jl.load_scene(BASE)
     assert coverage_message(jl.rasterize_scene(seen)) is None

@@ -179,6 +179,7 @@ def test_view_errors():
         fit.View(sc, np.full((24, 24, 3), np.nan))
 
 
+@pytest.mark.slow
 def test_saturated_pixels_are_left_out():
     sc = _scene()
     t = np.full((24, 24, 4), 0.5, np.float32)
@@ -286,6 +287,7 @@ def test_adam_decreases_the_loss_and_the_callback_stops_it(material_problem):
     assert set(r.history[0][2]) == set(NAMES)
 
 
+@pytest.mark.slow
 def test_result_state_scenes_and_table(material_problem, tmp_path, capsys):
     r = fit.solve(material_problem, progress=True)
     err = capsys.readouterr().err

@@ -56,6 +56,7 @@ def test_jaxlight_float32_matches_mesa(mesa_results):
 
 # pow(0, 0) is left out here: which value llvmpipe gives depends on the code path it takes
 # (MESA_NOTES.md: llvmpipe 0, softpipe 1, Mesa's own shortcut 1), so "differs" is not a fact.
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [n for n, _, _ in DIFFERS if n != "pow_0_0"])
 def test_mesa_really_differs_where_documented(mesa_results, name):
     scene = next(s for n, s, _ in DIFFERS if n == name)

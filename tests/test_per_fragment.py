@@ -165,6 +165,7 @@ def test_matches_the_exact_per_pixel_reference_of_the_mesh(plan, tess):
     assert err.max() < 1e-5, err.max()  # measured 1.8e-6
 
 
+@pytest.mark.slow
 def test_highlight_matches_the_analytic_sphere_where_gouraud_does_not(plan):
     """Coarse mesh (16 x 8, 224 triangles): the per-fragment highlight peaks within a pixel of
     the exact sphere's and as bright (to the tessellation's normal error); Gouraud's misses."""

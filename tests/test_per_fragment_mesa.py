@@ -228,6 +228,7 @@ def test_per_fragment_matches_mesa_glsl(results, name):
     assert r["max_err"] <= COLOUR_TOL, f"max colour error {r['max_err']:.3g} at pixel {r['worst']}"
 
 
+@pytest.mark.slow
 def test_scene_set_covers_the_light_model(results):
     assert len(results) >= 10
     flags = {n: s for n, s in SCENES}

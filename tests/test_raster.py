@@ -289,6 +289,7 @@ def _coverage_counts(clip, tris, W, H):
     return cnt
 
 
+@pytest.mark.slow
 def test_shared_edges_cover_each_pixel_once():
     W, H = 32, 32
     # a fan of triangles around a vertex exactly on a pixel centre, edges through centres

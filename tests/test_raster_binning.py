@@ -60,6 +60,7 @@ def test_overflow_raises_and_names_the_setting():
             rasterize(clip, tris, W, H, plan=plan).face_id.block_until_ready()
 
 
+@pytest.mark.slow
 def test_crowded_tile_grows_the_plan():
     """200 triangles stacked over one tile: the measured plan grows, nothing is dropped."""
     rng = np.random.default_rng(3)

@@ -327,6 +327,7 @@ def test_soft_forward_mode_matches_finite_differences():
         np.testing.assert_allclose(t, fd, rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_channel_by_channel_equals_stacked():
     """interpolate_channels / blend_soft_channels (what render's soft path uses) give what
     interpolate / blend_soft give, values and gradients."""

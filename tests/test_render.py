@@ -246,6 +246,7 @@ def test_soft_entries_in_chunks_are_the_entries_at_once(x64, monkeypatch):
     assert np.abs(np.asarray(gPa)).max() > 0
 
 
+@pytest.mark.slow
 def test_soft_render_of_nothing_visible_is_the_clear_colour():
     soft = SoftSettings(sigma=1e-4, gamma=1e-4, faces_per_pixel=4)
     d = scene_dict(size=(16, 12))

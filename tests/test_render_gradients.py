@@ -174,6 +174,7 @@ def test_jit_and_vmap_of_render(x64, mode):
     assert float(jnp.ptp(batched[0][..., 0])) > 0.1  # a lit sphere, not a blank image
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["hard", "soft"])
 def test_jit_of_grad_with_the_geometry_closed_over(x64, mode):
     """``jax.jit(jax.grad(...))`` of a render whose scene is closed over (the geometry

@@ -182,6 +182,7 @@ def test_scene_matches_mesa(results, name):
         f"max colour error {r['max_err']:.3g} > {COLOUR_TOL} at pixel (row, col) {r['worst_pixel']}")
 
 
+@pytest.mark.slow
 def test_aggregate_matches_mesa(results):
     results = {n: r for n, r in results.items() if n not in KNOWN_BUGS}
     px = sum(r["pixels"] for r in results.values())

@@ -407,6 +407,7 @@ def test_attenuation_gradients(kc, kl, kq):
         np.testing.assert_array_equal(k.jacobians()[1][0, :, 0], 0.0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", DTYPES)
 def test_all_zero_attenuation_saturates_with_finite_gradients(dtype):
     """k_c = k_l = k_q = 0 (legal; GL divides by 0): the documented choice is 1/float_min, so
@@ -423,6 +424,7 @@ def test_all_zero_attenuation_saturates_with_finite_gradients(dtype):
     assert np.isfinite(Kernel(attenuation_scene(0.0, 0.0, 0.0, clamp=False), dtype)()).all()
 
 
+@pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
     "KNOWN: with clamp_vertex_color false and k_c = k_l = k_q = 0, the colour is ~1/float_min "
     "(finite, documented) but d colour / d vertex position = att x d VP/dV overflows (NaN/inf) a "
@@ -581,6 +583,7 @@ def test_degenerate_and_extreme_triangles_match_mesa(raster_results, name):
         assert {7, 8} <= ids
 
 
+@pytest.mark.slow
 def test_scaled_scenes_cover_the_same_pixels(raster_results):
     """Scaling every coordinate and the frustum by 1e-4 or 1e5 leaves the normalised device
     coordinates unchanged in exact arithmetic: the same pixels, the same faces."""
