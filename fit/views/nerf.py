@@ -69,23 +69,11 @@ def _size(value, where: str) -> int:
     _fail(where, value, "is not allowed", "an integer number of pixels in [1, 32768]")
 
 
-def _reject_constant(name):
-    raise ViewsError(f"{name} is not allowed in a views file; allowed: finite numbers")
-
-
-def _unique(pairs):
-    out = {}
-    for k, v in pairs:
-        if k in out:
-            raise ViewsError(f"{k}: the field is given twice in one object; allowed: each field once")
-        out[k] = v
-    return out
-
-
 def load_json(path: str) -> object:
     """Strict JSON from ``path``: no NaN/Infinity literals, no duplicate keys."""
     from jaxlight.files import InputFileError, read_regular_file
     from jaxlight.limits import SCENE_FILE_BYTES
+    from jaxlight.scene.json_text import strict_loads
 
     try:  # a regular file within the scene files' cap: never a FIFO or a device that blocks
         text = read_regular_file(path, SCENE_FILE_BYTES).decode("utf-8")
@@ -93,14 +81,7 @@ def load_json(path: str) -> object:
         raise ViewsError(str(e)) from None
     except UnicodeDecodeError as e:
         raise ViewsError(f"{path}: not UTF-8 text ({e}); allowed: a JSON file") from None
-    try:
-        return json.loads(text, parse_constant=_reject_constant, object_pairs_hook=_unique)
-    except json.JSONDecodeError as e:
-        raise ViewsError(f"{path}: not valid JSON: {e}") from None
-    except RecursionError:
-        raise ViewsError(f"{path}: not valid JSON: nested too deeply") from None
-    except ViewsError as e:
-        raise ViewsError(f"{path}: {e}") from None
+    return strict_loads(text, path, ViewsError, "a views file")
 
 
 def intrinsics_from_fields(fields: dict, width: int, height: int, where: str) -> Intrinsics:

@@ -24,7 +24,7 @@ import numpy as np
 from ..limits import INTEGER_DIGITS, JSON_CONTAINERS, JSON_DEPTH, TooLongNumber
 from .readers import SceneError
 
-__all__ = ["parse_json_bytes"]
+__all__ = ["parse_json_bytes", "strict_loads"]
 
 _STRING = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"', re.S)
 _NOT_BRACKET = bytes(b for b in range(256) if b not in b"[]{}")
@@ -49,17 +49,30 @@ def _depth_problem(text: str) -> str | None:
     return None
 
 
-def _reject_constant(name: str):
-    raise SceneError(f"{name} is not allowed in a scene file; allowed: finite numbers")
+def strict_loads(text: str, name: str, error: type[Exception] = SceneError, what: str = "a scene file",
+                 parse_int=None):
+    """``json.loads`` without NaN/Infinity literals or a field given twice in one object;
+    every problem an ``error`` whose message starts with ``name`` (``what`` names the kind
+    of file in the message)."""
+    def reject_constant(constant: str):
+        raise error(f"{constant} is not allowed in {what}; allowed: finite numbers")
 
+    def unique_keys(pairs):
+        out = {}
+        for key, value in pairs:
+            if key in out:
+                raise error(f"{key}: the field is given twice in one object; allowed: each field once")
+            out[key] = value
+        return out
 
-def _unique_keys(pairs):
-    out = {}
-    for key, value in pairs:
-        if key in out:
-            raise SceneError(f"{key}: the field is given twice in one object; allowed: each field once")
-        out[key] = value
-    return out
+    try:
+        return json.loads(text, parse_constant=reject_constant, object_pairs_hook=unique_keys, parse_int=parse_int)
+    except json.JSONDecodeError as e:
+        raise error(f"{name}: not valid JSON: {e}") from None
+    except RecursionError:
+        raise error(f"{name}: not valid JSON: nested too deeply") from None
+    except error as e:
+        raise error(f"{name}: {e}") from None
 
 
 def _integer(text: str):
@@ -77,11 +90,4 @@ def parse_json_bytes(data: bytes, name: str):
     problem = _depth_problem(text)
     if problem:
         raise SceneError(f"{name}: {problem}")
-    try:
-        return json.loads(text, parse_constant=_reject_constant, object_pairs_hook=_unique_keys, parse_int=_integer)
-    except json.JSONDecodeError as e:
-        raise SceneError(f"{name}: not valid JSON: {e}") from None
-    except RecursionError:
-        raise SceneError(f"{name}: not valid JSON: nested too deeply") from None
-    except SceneError as e:
-        raise SceneError(f"{name}: {e}") from None
+    return strict_loads(text, name, parse_int=_integer)
